@@ -1,0 +1,88 @@
+cmake_minimum_required(VERSION 3.0.2)
+project(jfd3_ros)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+option(JFD3_WERROR "Treat compiler warnings as errors (CI turns this on)" OFF)
+set(JFD3_WARNINGS -Wall -Wextra)
+if(JFD3_WERROR)
+  list(APPEND JFD3_WARNINGS -Werror)
+endif()
+
+find_package(catkin REQUIRED COMPONENTS
+  roscpp
+  std_msgs
+  geometry_msgs
+  sensor_msgs
+  message_generation
+)
+find_package(Eigen3 REQUIRED)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio)
+find_package(nlohmann_json 3 REQUIRED)
+
+add_message_files(FILES Detection.msg DetectionArray.msg)
+generate_messages(DEPENDENCIES std_msgs geometry_msgs)
+
+catkin_package(
+  INCLUDE_DIRS include
+  LIBRARIES jfd3_core
+  CATKIN_DEPENDS message_runtime roscpp std_msgs geometry_msgs sensor_msgs
+  DEPENDS EIGEN3 OpenCV
+)
+
+# ---------------------------------------------------------------------------------------------
+# jfd3_core: the ROS-free engine (include/jfd3/, src/core/). No ROS header may be included here.
+# ---------------------------------------------------------------------------------------------
+add_library(jfd3_core
+  src/core/safetensors.cpp
+)
+target_include_directories(jfd3_core PUBLIC include ${EIGEN3_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(jfd3_core PUBLIC ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
+target_compile_options(jfd3_core PRIVATE ${JFD3_WARNINGS})
+
+# ---------------------------------------------------------------------------------------------
+# Command-line tools (src/tools/, one file each)
+# ---------------------------------------------------------------------------------------------
+
+# ---------------------------------------------------------------------------------------------
+# Tests. Engine gtests run without a ROS master; ROS tests are rostests with a real roscore.
+# ---------------------------------------------------------------------------------------------
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+
+  # Golden tensors and reference weights: made by the PyTorch reference (training/) from a fixed
+  # seed at build time, so the repository carries no large fixtures.
+  set(JFD3_GOLDEN_DIR ${CMAKE_CURRENT_BINARY_DIR}/golden)
+  file(GLOB_RECURSE JFD3_TRAINING_SOURCES CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/training/jfd3/*.py)
+  add_custom_command(
+    OUTPUT ${JFD3_GOLDEN_DIR}/stamp
+    COMMAND ${CMAKE_COMMAND} -E env PYTHONPATH=${PROJECT_SOURCE_DIR}/training
+            /usr/bin/python3 -m jfd3.golden --out ${JFD3_GOLDEN_DIR}
+    COMMAND ${CMAKE_COMMAND} -E touch ${JFD3_GOLDEN_DIR}/stamp
+    DEPENDS ${JFD3_TRAINING_SOURCES}
+    COMMENT "Generating golden tensors with the PyTorch reference model"
+    VERBATIM)
+  add_custom_target(jfd3_golden DEPENDS ${JFD3_GOLDEN_DIR}/stamp)
+
+  catkin_add_gtest(test_safetensors test/test_safetensors.cpp)
+  target_link_libraries(test_safetensors jfd3_core)
+  target_compile_definitions(test_safetensors PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}")
+  target_compile_options(test_safetensors PRIVATE ${JFD3_WARNINGS})
+  add_dependencies(test_safetensors jfd3_golden)
+
+  add_rostest_gtest(test_messages_roundtrip test/messages_roundtrip.test
+                    test/test_messages_roundtrip.cpp)
+  target_link_libraries(test_messages_roundtrip ${catkin_LIBRARIES})
+  target_include_directories(test_messages_roundtrip PRIVATE ${catkin_INCLUDE_DIRS})
+  target_compile_options(test_messages_roundtrip PRIVATE ${JFD3_WARNINGS})
+  add_dependencies(test_messages_roundtrip ${${PROJECT_NAME}_EXPORTED_TARGETS})
+endif()
+
+install(TARGETS jfd3_core
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(DIRECTORY include/jfd3/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION}/jfd3)

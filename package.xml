@@ -1,0 +1,30 @@
+<?xml version="1.0"?>
+<package format="3">
+  <name>jfd3_ros</name>
+  <version>0.1.0</version>
+  <description>
+    Real-time detection of small infrared UAV targets in motion-blurred thermal video on a CPU:
+    the JFD3 network (feature-domain deblurring + frequency structure guidance + DEIM/D-FINE-N)
+    as a ROS-free C++/Eigen engine, a nodelet, command-line tools, and its PyTorch reference.
+  </description>
+  <maintainer email="jfd3-maintainers@example.com">jfd3_ros maintainers</maintainer>
+  <license>BSD-3-Clause</license>
+
+  <buildtool_depend>catkin</buildtool_depend>
+
+  <build_depend>message_generation</build_depend>
+  <exec_depend>message_runtime</exec_depend>
+
+  <depend>roscpp</depend>
+  <depend>std_msgs</depend>
+  <depend>geometry_msgs</depend>
+  <depend>sensor_msgs</depend>
+  <depend>eigen</depend>
+  <depend>libopencv-dev</depend>
+  <depend>nlohmann-json-dev</depend>
+
+  <test_depend>rostest</test_depend>
+  <test_depend>gtest</test_depend>
+  <test_depend>python3-torch</test_depend>
+  <test_depend>python3-pytest</test_depend>
+</package>
