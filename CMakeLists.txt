@@ -38,6 +38,11 @@ catkin_package(
 # ---------------------------------------------------------------------------------------------
 add_library(jfd3_core
   src/core/safetensors.cpp
+  src/core/tensor.cpp
+  src/core/thread_pool.cpp
+  src/core/weights.cpp
+  src/core/kernels/activation.cpp
+  src/core/kernels/conv.cpp
 )
 target_include_directories(jfd3_core PUBLIC include ${EIGEN3_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(jfd3_core PUBLIC ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
@@ -68,10 +73,14 @@ if(CATKIN_ENABLE_TESTING)
   add_custom_target(jfd3_golden DEPENDS ${JFD3_GOLDEN_DIR}/stamp)
 
   catkin_add_gtest(test_safetensors test/test_safetensors.cpp)
-  target_link_libraries(test_safetensors jfd3_core)
+  target_link_libraries(test_safetensors jfd3_core gtest_main)
   target_compile_definitions(test_safetensors PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}")
   target_compile_options(test_safetensors PRIVATE ${JFD3_WARNINGS})
   add_dependencies(test_safetensors jfd3_golden)
+
+  catkin_add_gtest(test_conv test/test_conv.cpp)
+  target_link_libraries(test_conv jfd3_core gtest_main)
+  target_compile_options(test_conv PRIVATE ${JFD3_WARNINGS})
 
   add_rostest_gtest(test_messages_roundtrip test/messages_roundtrip.test
                     test/test_messages_roundtrip.cpp)

@@ -40,11 +40,28 @@ jfd3_install_deps() {
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q --no-install-recommends "${missing[@]}"
 }
 
-# Create (or refresh) the catkin workspace whose src/ links to this repository, then build.
-jfd3_build() {
+# Create (or refresh) the catkin workspace, then build.
+#
+# The package in the workspace's src/ is a folder of links to the repository's top-level entries,
+# build/ excepted. Linking the repository itself would put the workspace inside its own package,
+# and roslaunch/rostest, which search a package's folder recursively for a file, would descend
+# build/ws/src/jfd3_ros/build/ws/src/... without end.
+jfd3_link_package() {
+  local pkg="$JFD3_WS/src/jfd3_ros" entry name
   mkdir -p "$JFD3_WS/src" "$JFD3_ROOT/build"
   touch "$JFD3_ROOT/build/CATKIN_IGNORE"
-  ln -sfn "$JFD3_ROOT" "$JFD3_WS/src/jfd3_ros"
+  [ -L "$pkg" ] && rm "$pkg"  # the layout of older versions of this script
+  mkdir -p "$pkg"
+  find "$pkg" -mindepth 1 -maxdepth 1 -type l -delete
+  for entry in "$JFD3_ROOT"/* "$JFD3_ROOT"/.clang-format; do
+    name="$(basename "$entry")"
+    [ -e "$entry" ] && [ "$name" != build ] && ln -s "$entry" "$pkg/$name"
+  done
+  return 0
+}
+
+jfd3_build() {
+  jfd3_link_package
   log "building in $JFD3_WS"
   (cd "$JFD3_WS" && catkin_make -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE="$JFD3_PYTHON" \
      -j"$JFD3_JOBS" "$@")

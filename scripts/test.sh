@@ -6,13 +6,16 @@
 source "$(dirname "$0")/common.sh"
 
 jfd3_install_deps
-jfd3_build
+# CI builds warning-free or not at all.
+jfd3_build -DJFD3_WERROR=ON
 results="$JFD3_WS/build/test_results"
 rm -rf "$results"
 mkdir -p "$results/jfd3_ros"
 
 log "C++ and ROS tests (catkin_make run_tests)"
+# Test binaries (and the golden tensors) build in parallel; the tests then run one at a time.
 # run_tests exits 0 even when tests fail; the XML results are what count (read below).
+(cd "$JFD3_WS" && catkin_make tests -j"$JFD3_JOBS")
 (cd "$JFD3_WS" && catkin_make run_tests -j1) || log "catkin_make run_tests returned $?"
 
 log "Python tests (training/)"

@@ -1,0 +1,58 @@
+// Named access to a model file's tensors, with the checks and the load-time folds the modules use.
+//
+// A Weights object is a SafetensorsFile plus a key prefix ("backbone.stages.0."), so a module
+// reads its parameters by the spec's local names: w.get("conv.weight", {16, 3, 3, 3}). Every
+// read is checked (name, shape); errors name the full key. The folds of jfd3_spec.md §3 happen
+// here, once at load, so the frame loop runs the deploy form.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "jfd3/safetensors.h"
+#include "jfd3/tensor.h"
+
+namespace jfd3 {
+
+constexpr float kBatchNormEps = 1e-5f;  // every nn.BatchNorm2d of the model (spec §0)
+
+class Weights {
+ public:
+  Weights(const SafetensorsFile& file, std::string prefix = "")
+      : file_(&file), prefix_(std::move(prefix)) {}
+
+  // The weights under "<prefix><name>.".
+  Weights sub(const std::string& name) const { return Weights(*file_, key(name) + "."); }
+  std::string key(const std::string& name) const { return prefix_ + name; }
+  const std::string& prefix() const { return prefix_; }
+  bool has(const std::string& name) const { return file_->contains(key(name)); }
+
+  // The tensor "<prefix><name>" as float32; it must have exactly `shape`.
+  Tensor get(const std::string& name, const std::vector<int64_t>& shape) const;
+  // The tensor's shape (throws if missing).
+  std::vector<int64_t> shape_of(const std::string& name) const;
+  // A scalar stored as [] or [1] (LAB scale/bias, HPF cutoff, decoder constants).
+  float scalar(const std::string& name) const;
+
+ private:
+  const SafetensorsFile* file_;
+  std::string prefix_;
+};
+
+// A convolution's weight [Cout, Cin/g, kh, kw] and bias [Cout] after folding.
+struct ConvWeights {
+  Tensor weight;
+  Tensor bias;  // always present after folding (zeros for a bias-free conv)
+};
+
+// Reads conv `<conv_name>.weight` (+ `.bias` if present) and folds BatchNorm `<bn_name>`
+// (weight, bias, running_mean, running_var; eps 1e-5) into it:
+//   W' = W·γ/√(σ²+ε),  b' = β + (b − μ)·γ/√(σ²+ε).
+// An empty bn_name reads the conv alone.
+ConvWeights load_conv(const Weights& w, const std::string& conv_name,
+                      const std::vector<int64_t>& shape, const std::string& bn_name = "");
+
+// Folds BatchNorm `bn` into an already loaded conv (used for re-parameterised branches).
+void fold_batchnorm(const Weights& bn, ConvWeights* conv);
+
+}  // namespace jfd3

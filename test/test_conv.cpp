@@ -1,0 +1,96 @@
+// Conv2d (every algorithm it picks) against the reference loop, over swept shapes: odd channel
+// counts, strides, dilations, groups, asymmetric padding, 1 and 3 threads.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <sstream>
+
+#include "jfd3/error.h"
+#include "jfd3/kernels/conv.h"
+
+namespace {
+
+using namespace jfd3;
+
+struct Case {
+  int cin, cout, k, stride, dilation, groups, h, w;
+  int pt, pl, pb, pr;
+  Act act;
+};
+
+std::string describe(const Case& c) {
+  std::ostringstream s;
+  s << "cin=" << c.cin << " cout=" << c.cout << " k=" << c.k << " stride=" << c.stride
+    << " dil=" << c.dilation << " groups=" << c.groups << " hw=" << c.h << "x" << c.w
+    << " pad=" << c.pt << "," << c.pl << "," << c.pb << "," << c.pr;
+  return s.str();
+}
+
+Tensor random_tensor(Shape s, std::mt19937& rng) {
+  std::normal_distribution<float> dist(0.0f, 1.0f);
+  Tensor t(s);
+  for (int64_t i = 0; i < t.numel(); ++i) t[i] = dist(rng);
+  return t;
+}
+
+TEST(Conv2d, MatchesReferenceOverSweptShapes) {
+  const Case cases[] = {
+      {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},      // stem1-like, im2col
+      {16, 8, 2, 1, 1, 1, 12, 9, 0, 0, 1, 1, Act::kReLU},       // stem2a: pad right/bottom
+      {2, 2, 3, 1, 1, 1, 15, 14, 1, 1, 1, 1, Act::kNone},       // UNet tiny: direct
+      {8, 4, 3, 2, 1, 1, 16, 20, 1, 1, 1, 1, Act::kReLU},       // direct, stride 2
+      {14, 4, 1, 1, 1, 1, 9, 11, 0, 0, 0, 0, Act::kNone},       // AFF 1x1: direct
+      {33, 37, 1, 1, 1, 1, 7, 13, 0, 0, 0, 0, Act::kSiLU},      // 1x1 GEMM, odd channels
+      {21, 21, 3, 1, 1, 1, 10, 9, 1, 1, 1, 1, Act::kSiLU},      // 3x3 im2col
+      {32, 32, 3, 1, 1, 32, 11, 13, 1, 1, 1, 1, Act::kNone},    // depthwise
+      {16, 16, 3, 1, 3, 16, 12, 12, 3, 3, 3, 3, Act::kNone},    // depthwise dilated 3
+      {12, 12, 5, 2, 1, 12, 13, 17, 2, 2, 2, 2, Act::kReLU},    // depthwise 5x5 stride 2
+      {16, 16, 4, 4, 1, 16, 16, 20, 0, 0, 0, 0, Act::kNone},    // SCA convpool 4x4 s4
+      {12, 18, 3, 1, 2, 3, 14, 10, 2, 2, 2, 2, Act::kGELU},     // grouped + dilated
+  };
+  std::mt19937 rng(7767517);
+  for (const Case& c : cases) {
+    for (int threads : {1, 3}) {
+      ThreadPool pool(threads);
+      ConvWeights w;
+      w.weight = random_tensor(Shape{c.cout, c.cin / c.groups, c.k, c.k}, rng);
+      w.bias = random_tensor(Shape{c.cout}, rng);
+      Conv2dParams p;
+      p.stride_h = p.stride_w = c.stride;
+      p.dilation = c.dilation;
+      p.groups = c.groups;
+      p.pad_top = c.pt;
+      p.pad_left = c.pl;
+      p.pad_bottom = c.pb;
+      p.pad_right = c.pr;
+      Epilogue epi;
+      epi.act = c.act;
+      epi.post_scale = 1.25f;
+      epi.post_bias = -0.5f;
+      const Tensor x = random_tensor(Shape{c.cin, c.h, c.w}, rng);
+      Conv2d conv(w, p, epi);
+      conv.prepare(x.shape());
+      Tensor y, ref(conv.output_shape(x.shape()));
+      conv.forward(x, y, pool);
+      conv2d_ref(x, w, p, epi, ref);
+      ASSERT_EQ(y.shape(), ref.shape()) << describe(c);
+      for (int64_t i = 0; i < y.numel(); ++i) {
+        ASSERT_NEAR(y[i], ref[i], 1e-4f * std::max(1.0f, std::abs(ref[i])))
+            << describe(c) << " threads=" << threads << " algo=" << static_cast<int>(conv.algo())
+            << " at " << i;
+      }
+    }
+  }
+}
+
+TEST(Conv2d, RejectsMismatchedInput) {
+  ConvWeights w;
+  w.weight = Tensor(Shape{4, 3, 3, 3});
+  w.bias = Tensor(Shape{4});
+  Conv2d conv(w, Conv2dParams::same(1));
+  EXPECT_THROW(conv.output_shape(Shape{2, 8, 8}), jfd3::Error);
+  EXPECT_THROW(conv.output_shape(Shape{3, 8}), jfd3::Error);
+}
+
+}  // namespace
