@@ -40,6 +40,10 @@ def main() -> int:
         except ET.ParseError as err:
             print(f"{path}: unreadable result file ({err})")
             p, f, s, failures = 0, 1, 0, [path.name]
+        if path.name.startswith("rostest-"):
+            # rostest's own wrapper record repeats the test node's cases (in rosunit-*.xml);
+            # it only adds information when the node failed to run at all.
+            p = s = 0
         total_p, total_f, total_s = total_p + p, total_f + f, total_s + s
         print(f"  {path.relative_to(folder)}: {p} passed, {f} failed, {s} skipped")
         for name in failures:

@@ -84,6 +84,9 @@ def save_safetensors(path: str, tensors: Mapping[str, torch.Tensor],
             f.write(header_bytes)
             for blob in blobs:
                 f.write(blob)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a model file is for everyone
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -80,21 +80,30 @@ def test_size_agnostic_inference(model, size):
 
 
 def test_deploy_conversion_keeps_outputs():
-    from jfd3.golden import reference_model
+    import cv2
+    from jfd3.golden import SAMPLE_FRAME, reference_model
+    from jfd3.preprocess import to_model_input
     ref = reference_model()
-    x = torch.rand(1, 3, 128, 160)
+    x = to_model_input(cv2.imread(SAMPLE_FRAME, cv2.IMREAD_UNCHANGED), (128, 160))
     m = JFD3(num_classes=1, num_queries=100).eval()
     m.load_state_dict(ref.state_dict())
+    before, after = {}, {}
     with torch.no_grad():
-        before = m(x)
+        m(x, trace=before)
         m.convert_to_deploy()
-        after = m(x)
-    # Folding changes float rounding only; compare the sorted scores and the matched boxes.
-    s0, i0 = before["pred_logits"][0, :, 0].sort(descending=True)
-    s1, i1 = after["pred_logits"][0, :, 0].sort(descending=True)
-    assert torch.allclose(s0, s1, atol=1e-4, rtol=1e-4)
-    assert torch.allclose(before["pred_boxes"][0, i0[:20]], after["pred_boxes"][0, i1[:20]],
-                          atol=1e-4)
+        m(x, trace=after)
+    # BN folding and branch merging change float rounding only: every module boundary agrees to
+    # 1e-3 of its own scale, and the top-k indices exactly (the scores are not near-tied here).
+    # (Not 1e-4: the real frame's heavy-tailed activations reach ~500 in P5, and the decoder's
+    # deformable sampling of that memory amplifies ~1e-6 relative folding noise to ~1e-4.)
+    assert set(before) == set(after)
+    for name, a in before.items():
+        b = after[name]
+        if a.is_floating_point():
+            scale = a.abs().max().item()
+            assert (a - b).abs().max().item() <= 1e-3 * scale, name
+        else:
+            assert torch.equal(a, b), name
 
 
 def test_dual_branch_training_step_reaches_both_branches():
