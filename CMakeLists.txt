@@ -36,14 +36,10 @@ catkin_package(
 # ---------------------------------------------------------------------------------------------
 # jfd3_core: the ROS-free engine (include/jfd3/, src/core/). No ROS header may be included here.
 # ---------------------------------------------------------------------------------------------
-add_library(jfd3_core
-  src/core/safetensors.cpp
-  src/core/tensor.cpp
-  src/core/thread_pool.cpp
-  src/core/weights.cpp
-  src/core/kernels/activation.cpp
-  src/core/kernels/conv.cpp
-)
+# Every .cpp under src/core/ except src/core/data/ (the data/eval library below).
+file(GLOB_RECURSE JFD3_CORE_SOURCES CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/src/core/*.cpp)
+list(FILTER JFD3_CORE_SOURCES EXCLUDE REGEX "/src/core/data/")
+add_library(jfd3_core ${JFD3_CORE_SOURCES})
 target_include_directories(jfd3_core PUBLIC include ${EIGEN3_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(jfd3_core PUBLIC ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(jfd3_core PRIVATE ${JFD3_WARNINGS})
@@ -72,15 +68,17 @@ if(CATKIN_ENABLE_TESTING)
     VERBATIM)
   add_custom_target(jfd3_golden DEPENDS ${JFD3_GOLDEN_DIR}/stamp)
 
-  catkin_add_gtest(test_safetensors test/test_safetensors.cpp)
-  target_link_libraries(test_safetensors jfd3_core gtest_main)
-  target_compile_definitions(test_safetensors PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}")
-  target_compile_options(test_safetensors PRIVATE ${JFD3_WARNINGS})
-  add_dependencies(test_safetensors jfd3_golden)
-
-  catkin_add_gtest(test_conv test/test_conv.cpp)
-  target_link_libraries(test_conv jfd3_core gtest_main)
-  target_compile_options(test_conv PRIVATE ${JFD3_WARNINGS})
+  # Engine tests: one test/engine/test_<name>.cpp each, registered by file name. They read the
+  # golden tensors through test/engine/parity.h.
+  file(GLOB JFD3_ENGINE_TESTS CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/test/engine/test_*.cpp)
+  foreach(test_source ${JFD3_ENGINE_TESTS})
+    get_filename_component(test_name ${test_source} NAME_WE)
+    catkin_add_gtest(${test_name} ${test_source})
+    target_link_libraries(${test_name} jfd3_core gtest_main)
+    target_compile_definitions(${test_name} PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}")
+    target_compile_options(${test_name} PRIVATE ${JFD3_WARNINGS})
+    add_dependencies(${test_name} jfd3_golden)
+  endforeach()
 
   add_rostest_gtest(test_messages_roundtrip test/messages_roundtrip.test
                     test/test_messages_roundtrip.cpp)
