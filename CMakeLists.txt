@@ -17,7 +17,20 @@ find_package(catkin REQUIRED COMPONENTS
   std_msgs
   geometry_msgs
   sensor_msgs
+  visualization_msgs
+  diagnostic_msgs
   message_generation
+  nodelet
+  pluginlib
+  image_transport
+  cv_bridge
+  image_geometry
+  diagnostic_updater
+  dynamic_reconfigure
+  tf2
+  tf2_ros
+  tf2_geometry_msgs
+  rosbag
 )
 find_package(Eigen3 REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio)
@@ -25,11 +38,15 @@ find_package(nlohmann_json 3 REQUIRED)
 
 add_message_files(FILES Detection.msg DetectionArray.msg)
 generate_messages(DEPENDENCIES std_msgs geometry_msgs)
+# >>> ros interface (issue 4): dynamic_reconfigure options (must precede catkin_package)
+# <<< ros interface (issue 4)
 
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES jfd3_core
-  CATKIN_DEPENDS message_runtime roscpp std_msgs geometry_msgs sensor_msgs
+  CATKIN_DEPENDS message_runtime roscpp std_msgs geometry_msgs sensor_msgs visualization_msgs
+                 diagnostic_msgs nodelet image_transport cv_bridge image_geometry
+                 diagnostic_updater dynamic_reconfigure tf2_ros tf2_geometry_msgs
   DEPENDS EIGEN3 OpenCV
 )
 
@@ -43,6 +60,34 @@ add_library(jfd3_core ${JFD3_CORE_SOURCES})
 target_include_directories(jfd3_core PUBLIC include ${EIGEN3_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(jfd3_core PUBLIC ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(jfd3_core PRIVATE ${JFD3_WARNINGS})
+
+# >>> data/eval (issue 5)
+# jfd3_data: what jfd3_blur and jfd3_eval share (COCO JSON, motion blur, PSNR and blur levels,
+# the COCO evaluator, SCR, the PR plot). ROS-free, like jfd3_core.
+add_library(jfd3_data
+  src/core/data/blur.cpp
+  src/core/data/blur_dataset.cpp
+  src/core/data/cli.cpp
+  src/core/data/coco.cpp
+  src/core/data/coco_eval.cpp
+  src/core/data/eval_report.cpp
+  src/core/data/json_io.cpp
+  src/core/data/pr_plot.cpp
+  src/core/data/scr.cpp
+)
+target_include_directories(jfd3_data PUBLIC include ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(jfd3_data PUBLIC ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
+target_compile_options(jfd3_data PRIVATE ${JFD3_WARNINGS})
+foreach(tool jfd3_blur jfd3_eval)
+  add_executable(${tool} src/tools/${tool}.cpp)
+  target_link_libraries(${tool} jfd3_data)
+  target_compile_options(${tool} PRIVATE ${JFD3_WARNINGS})
+endforeach()
+install(TARGETS jfd3_data jfd3_blur jfd3_eval
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+# <<< data/eval (issue 5)
 
 # ---------------------------------------------------------------------------------------------
 # Command-line tools (src/tools/, one file each)
@@ -79,6 +124,24 @@ if(CATKIN_ENABLE_TESTING)
     target_compile_options(${test_name} PRIVATE ${JFD3_WARNINGS})
     add_dependencies(${test_name} jfd3_golden)
   endforeach()
+
+  # >>> data/eval (issue 5)
+  # Data/eval gtests. The real-frame tests read ../shared/data beside the repository (the real
+  # path: the workspace's package folder is made of links); JFD3_DATA_DIR overrides it at run time.
+  get_filename_component(JFD3_REPO_ROOT ${PROJECT_SOURCE_DIR}/CMakeLists.txt REALPATH)
+  get_filename_component(JFD3_REPO_ROOT ${JFD3_REPO_ROOT} DIRECTORY)
+  foreach(test_name test_coco_eval test_blur test_scr test_data_tools)
+    catkin_add_gtest(${test_name} test/${test_name}.cpp)
+    target_link_libraries(${test_name} jfd3_data gtest_main)
+    target_compile_definitions(${test_name} PRIVATE
+      JFD3_SHARED_DATA="${JFD3_REPO_ROOT}/../shared/data"
+      JFD3_EVAL_FIXTURES="${JFD3_REPO_ROOT}/test/fixtures/eval"
+      JFD3_BLUR_BIN="$<TARGET_FILE:jfd3_blur>"
+      JFD3_EVAL_BIN="$<TARGET_FILE:jfd3_eval>")
+    target_compile_options(${test_name} PRIVATE ${JFD3_WARNINGS})
+  endforeach()
+  add_dependencies(test_data_tools jfd3_blur jfd3_eval)
+  # <<< data/eval (issue 5)
 
   add_rostest_gtest(test_messages_roundtrip test/messages_roundtrip.test
                     test/test_messages_roundtrip.cpp)
