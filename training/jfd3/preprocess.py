@@ -22,8 +22,11 @@ def normalise(frame: np.ndarray, low_pct: float = 1.0, high_pct: float = 99.9) -
     if frame.dtype == np.uint8:
         return frame.astype(np.float32) / 255.0
     if frame.dtype == np.uint16:
-        lo, hi = np.percentile(frame, [low_pct, high_pct])
-        span = max(float(hi - lo), 1.0)
+        # Nearest-rank percentiles, k = round(q·(n−1)), as the C++ Preprocessor computes them.
+        flat = frame.reshape(-1)
+        k = [int(np.floor(p / 100.0 * (flat.size - 1) + 0.5)) for p in (low_pct, high_pct)]
+        lo, hi = (float(v) for v in np.partition(flat, k)[k])
+        span = max(hi - lo, 1.0)
         return np.clip((frame.astype(np.float32) - lo) / span, 0.0, 1.0)
     raise ValueError(f"unsupported pixel type {frame.dtype}: expected uint8 or uint16")
 
