@@ -9,7 +9,14 @@
 
 namespace jfd3 {
 
-Shape::Shape(std::initializer_list<int64_t> d) : Shape(std::vector<int64_t>(d)) {}
+// Without a temporary vector: Shape{c, h, w} is built in forward() passes that must not allocate.
+Shape::Shape(std::initializer_list<int64_t> d) {
+  if (d.size() > 4) throw Error("Shape", "at most 4 dimensions, got " + std::to_string(d.size()));
+  for (int64_t v : d) {
+    if (v < 0) throw Error("Shape", "negative dimension " + std::to_string(v));
+    dims[rank++] = v;
+  }
+}
 
 Shape::Shape(const std::vector<int64_t>& d) {
   if (d.size() > 4) throw Error("Shape", "at most 4 dimensions, got " + std::to_string(d.size()));
