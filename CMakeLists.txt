@@ -63,10 +63,11 @@ target_compile_options(jfd3_core PRIVATE ${JFD3_WARNINGS})
 
 # >>> data/eval (issue 5)
 # jfd3_data: what jfd3_blur and jfd3_eval share (COCO JSON, motion blur, PSNR and blur levels,
-# the COCO evaluator, SCR, the PR plot). ROS-free, like jfd3_core.
+# the COCO evaluator, SCR, the PR plot). ROS-free, like jfd3_core. The frame sources and the
+# dataset writer (video decoding) are a library of their own: OpenCV's videoio loads ~240 shared
+# libraries, half a second at every start of a tool that does not need it.
 add_library(jfd3_data
   src/core/data/blur.cpp
-  src/core/data/blur_dataset.cpp
   src/core/data/cli.cpp
   src/core/data/coco.cpp
   src/core/data/coco_eval.cpp
@@ -76,14 +77,20 @@ add_library(jfd3_data
   src/core/data/scr.cpp
 )
 target_include_directories(jfd3_data PUBLIC include ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(jfd3_data PUBLIC ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
+target_link_libraries(jfd3_data PUBLIC opencv_core opencv_imgproc opencv_imgcodecs
+                      nlohmann_json::nlohmann_json)
 target_compile_options(jfd3_data PRIVATE ${JFD3_WARNINGS})
+add_library(jfd3_blur_dataset src/core/data/blur_dataset.cpp)
+target_link_libraries(jfd3_blur_dataset PUBLIC jfd3_data opencv_videoio)
+target_compile_options(jfd3_blur_dataset PRIVATE ${JFD3_WARNINGS})
+add_executable(jfd3_blur src/tools/jfd3_blur.cpp)
+target_link_libraries(jfd3_blur jfd3_blur_dataset)
+add_executable(jfd3_eval src/tools/jfd3_eval.cpp)
+target_link_libraries(jfd3_eval jfd3_data)
 foreach(tool jfd3_blur jfd3_eval)
-  add_executable(${tool} src/tools/${tool}.cpp)
-  target_link_libraries(${tool} jfd3_data)
   target_compile_options(${tool} PRIVATE ${JFD3_WARNINGS})
 endforeach()
-install(TARGETS jfd3_data jfd3_blur jfd3_eval
+install(TARGETS jfd3_data jfd3_blur_dataset jfd3_blur jfd3_eval
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -132,7 +139,7 @@ if(CATKIN_ENABLE_TESTING)
   get_filename_component(JFD3_REPO_ROOT ${JFD3_REPO_ROOT} DIRECTORY)
   foreach(test_name test_coco_eval test_blur test_scr test_data_tools)
     catkin_add_gtest(${test_name} test/${test_name}.cpp)
-    target_link_libraries(${test_name} jfd3_data gtest_main)
+    target_link_libraries(${test_name} jfd3_blur_dataset gtest_main)
     target_compile_definitions(${test_name} PRIVATE
       JFD3_SHARED_DATA="${JFD3_REPO_ROOT}/../shared/data"
       JFD3_EVAL_FIXTURES="${JFD3_REPO_ROOT}/test/fixtures/eval"

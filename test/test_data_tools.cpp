@@ -1,5 +1,6 @@
 // The jfd3_blur and jfd3_eval executables end to end: exit status, messages, files written (and
-// not written on failure), and the fixture's hand-computed metrics.
+// not written on failure), and the fixture's hand-computed metrics. Each tool start costs a few
+// hundred ms on a loaded machine, so the rest runs the same library calls in-process.
 //
 // test/fixtures/eval: gt.json has 3 images (1 severe, 2-3 mild), drone boxes in images 1 and 2,
 // a bird box in image 2. dt.json, by score: drone FP in image 3 (.95), drone TP image 1 (.9),
@@ -23,6 +24,12 @@
 
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+
+#include "jfd3/data/blur_dataset.h"
+#include "jfd3/data/coco.h"
+#include "jfd3/data/eval_report.h"
+#include "jfd3/data/json_io.h"
+#include "jfd3/error.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -97,45 +104,53 @@ TEST_F(Tools, EvalFixtureTableJsonAndPlot) {
 TEST_F(Tools, TrivialBaselines) {
   // The ground truth as detections: AP 1 for every class; nothing: AP 0.
   ASSERT_EQ(run("--gt-as-dt " + path("gt_dt.json") + " " + kFixtures + "/gt.json").rc, 0);
-  Result r = run(kFixtures + "/gt.json " + path("gt_dt.json") + " --json " + path("a.json"));
+  const Result r = run(kFixtures + "/gt.json " + path("gt_dt.json") + " --json " + path("a.json"));
   ASSERT_EQ(r.rc, 0) << r.err;
-  json j = json::parse(slurp(path("a.json")));
+  const json j = json::parse(slurp(path("a.json")));
   for (const char* key : {"AP", "AP50", "AP75", "AR100", "AR50"}) {
     EXPECT_NEAR(j["all"][key].get<double>(), 1.0, 1e-12) << key;
   }
-  r = run(kFixtures + "/gt.json " + write("empty.json", "[]") + " --json " + path("b.json"));
-  ASSERT_EQ(r.rc, 0) << r.err;
-  j = json::parse(slurp(path("b.json")));
-  EXPECT_EQ(j["all"]["AP"].get<double>(), 0.0);
-  EXPECT_EQ(j["all"]["AR100"].get<double>(), 0.0);
-  EXPECT_EQ(j["per_class"]["bird"]["AP"].get<double>(), 0.0);
+  const jfd3::data::CocoDataset gt = jfd3::data::read_coco_gt(kFixtures + "/gt.json");
+  const jfd3::data::EvalReport empty = jfd3::data::evaluate_report(gt, {}, {"blur_level"});
+  EXPECT_EQ(empty.overall.all.AP, 0.0);
+  EXPECT_EQ(empty.overall.all.AR100, 0.0);
+  EXPECT_EQ(empty.overall.per_class[1].AP, 0.0);  // bird
+  EXPECT_EQ(empty.by[0].groups[0].per_class[1].AP, -1.0);  // severe: no bird there
 }
 
 TEST_F(Tools, EvalBadInputFailsAndWritesNothing) {
   const std::string gt = kFixtures + "/gt.json", out = path("never.json");
-  Result r = run(gt + " " + kFixtures + "/dt_nan.json --json " + out);
+  Result r = run(gt + " " + kFixtures + "/dt_nan.json --json " + out + " --plot " + path("p.png"));
   EXPECT_EQ(r.rc, 1);
   EXPECT_NE(r.err.find("dt_nan.json: record 1 (image_id 2): bbox width is NaN"), std::string::npos)
       << r.err;
-  r = run(gt + " " + kFixtures + "/dt_unknown_image.json --json " + out);
-  EXPECT_EQ(r.rc, 1);
-  EXPECT_NE(r.err.find("dt_unknown_image.json: record 1 (image_id 123): image_id 123 is not an "
-                       "image of"),
-            std::string::npos)
-      << r.err;
-  r = run(gt + " " + kFixtures + "/malformed.json --json " + out);
-  EXPECT_EQ(r.rc, 1);
-  EXPECT_NE(r.err.find("malformed.json: malformed JSON: parse error at line 3"), std::string::npos)
-      << r.err;
-  r = run(path("missing_gt.json") + " " + kFixtures + "/dt.json --json " + out);
-  EXPECT_EQ(r.rc, 1);
-  EXPECT_NE(r.err.find("missing_gt.json: cannot open"), std::string::npos) << r.err;
-  r = run(gt + " " + kFixtures + "/dt.json --by no_such_attribute --json " + out);
-  EXPECT_EQ(r.rc, 1);
-  EXPECT_NE(r.err.find("no image has the attribute \"no_such_attribute\""), std::string::npos);
   EXPECT_FALSE(fs::exists(out));
-  EXPECT_EQ(run(gt).rc, 2);  // usage
-  EXPECT_EQ(run(gt + " " + kFixtures + "/dt.json --bogus").rc, 2);
+  EXPECT_FALSE(fs::exists(path("p.png")));
+  EXPECT_EQ(run(gt + " " + kFixtures + "/dt.json --bogus").rc, 2);  // usage
+
+  // The same checks the tool relies on, in-process.
+  auto message_of = [](auto f) -> std::string {
+    try {
+      f();
+    } catch (const jfd3::Error& e) {
+      return e.what();
+    }
+    return "(no error)";
+  };
+  const jfd3::data::CocoDataset g = jfd3::data::read_coco_gt(gt);
+  EXPECT_NE(message_of([&] {
+              jfd3::data::read_coco_results(kFixtures + "/dt_unknown_image.json", g);
+            }).find("dt_unknown_image.json: record 1 (image_id 123): image_id 123 is not an image"),
+            std::string::npos);
+  EXPECT_NE(message_of([&] { jfd3::data::read_coco_results(kFixtures + "/malformed.json", g); })
+                .find("malformed.json: malformed JSON: parse error at line 3"),
+            std::string::npos);
+  EXPECT_NE(message_of([&] { jfd3::data::read_coco_gt(path("missing_gt.json")); })
+                .find("missing_gt.json: cannot open"),
+            std::string::npos);
+  EXPECT_NE(message_of([&] { jfd3::data::evaluate_report(g, {}, {"no_such_attribute"}); })
+                .find("no image has the attribute \"no_such_attribute\""),
+            std::string::npos);
 }
 
 TEST_F(Tools, BlurImageFolderKeepsDepthAndIsDeterministic) {
@@ -204,47 +219,57 @@ TEST_F(Tools, BlurRealVideoLabelsThenEvaluate) {
             video["frames"][0][0][4].get<int>() + 1);
   EXPECT_EQ(j["categories"][0]["name"], "drone");
 
-  ASSERT_EQ(run("--gt-as-dt " + path("dt.json") + " " + path("ds/annotations.json")).rc, 0);
-  r = run(path("ds/annotations.json") + " " + path("dt.json") + " --json " + path("m.json"));
-  ASSERT_EQ(r.rc, 0) << r.err;
-  EXPECT_NEAR(json::parse(slurp(path("m.json")))["all"]["AP"].get<double>(), 1.0, 1e-12);
-  r = run("--scr " + path("ds/annotations.json") + " --json " + path("scr.json"));
-  ASSERT_EQ(r.rc, 0) << r.err;
-  const json scr = json::parse(slurp(path("scr.json")));
+  // The perfect baseline and the SCR report on it, in-process.
+  const jfd3::data::CocoDataset gt = jfd3::data::read_coco_gt(path("ds/annotations.json"));
+  const auto dt = jfd3::data::parse_coco_results(jfd3::data::gt_as_results(gt), "gt-as-dt", gt);
+  EXPECT_NEAR(jfd3::data::evaluate_report(gt, dt, {}).overall.all.AP, 1.0, 1e-12);
+  jfd3::data::ScrOptions scr_options;
+  scr_options.progress_every = 0;
+  const json scr = jfd3::data::scr_report(gt, scr_options);
   EXPECT_EQ(scr["all"]["boxes"].get<size_t>(), boxes);
   EXPECT_TRUE(scr["all"]["sharp"]["mean"].is_number());
   EXPECT_TRUE(scr["by"].contains("blur_level"));
 }
 
 TEST_F(Tools, BlurBadInputNamesTheRecordAndWritesNoDataset) {
-  Result r = blur("--coco " + path("nope.json") + " --out " + path("o"));
-  EXPECT_EQ(r.rc, 1);
-  EXPECT_NE(r.err.find("nope.json: cannot open"), std::string::npos) << r.err;
-  const std::string labels = write(
-      "labels.json",
-      R"({"categories": ["drone"], "videos": [{"video": "V1", "file": "v1.mp4",
-          "frames": [[[1, 2, -3, 4, 0]]]}]})");
-  r = blur("--split " + labels + " --out " + path("o"));
-  EXPECT_EQ(r.rc, 1);
-  EXPECT_NE(r.err.find("labels.json: videos record 0 (V1) frame 0 box 0: bbox width/height is "
-                       "negative"),
-            std::string::npos)
-      << r.err;
-  const std::string no_video = write(
-      "labels2.json", R"({"categories": ["drone"], "videos": [{"video": "V1", "file": "v1.mp4",
-                          "frames": [[[1, 2, 3, 4, 0]]]}]})");
-  r = blur("--split " + no_video + " --out " + path("o"));
-  EXPECT_EQ(r.rc, 1);
-  EXPECT_NE(r.err.find("video file"), std::string::npos) << r.err;
   // A COCO image file that is missing: the run stops, no annotations.json appears.
   const std::string coco = write(
       "coco.json", R"({"images": [{"id": 4, "file_name": "gone.png"}], "categories": []})");
-  r = blur("--coco " + coco + " --out " + path("o"));
+  const Result r = blur("--coco " + coco + " --out " + path("o"));
   EXPECT_EQ(r.rc, 1);
   EXPECT_NE(r.err.find("coco.json: images record 0 (id 4): "), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("gone.png: image file not found"), std::string::npos) << r.err;
   EXPECT_FALSE(fs::exists(path("o/annotations.json")));
-  EXPECT_EQ(blur("--images " + path("x")).rc, 2);  // no --out: usage
+
+  // The sources' checks, in-process.
+  auto message_of = [](const jfd3::data::SourceSpec& spec) -> std::string {
+    try {
+      jfd3::data::open_frame_source(spec);
+    } catch (const jfd3::Error& e) {
+      return e.what();
+    }
+    return "(no error)";
+  };
+  jfd3::data::SourceSpec spec;
+  spec.kind = jfd3::data::SourceSpec::Kind::kCoco;
+  spec.path = path("nope.json");
+  EXPECT_NE(message_of(spec).find("nope.json: cannot open"), std::string::npos);
+  spec.kind = jfd3::data::SourceSpec::Kind::kVideoLabels;
+  spec.path = write("labels.json",
+                    R"({"categories": ["drone"], "videos": [{"video": "V1", "file": "v1.mp4",
+                        "frames": [[], [[1, 2, -3, 4, 0]]]}]})");
+  EXPECT_EQ(message_of(spec), spec.path + ": videos record 0 (V1) frame 1 box 0: bbox "
+                                          "width/height is negative");
+  spec.path = write("labels2.json",
+                    R"({"categories": ["drone"], "videos": [{"video": "V1", "file": "v1.mp4",
+                        "frames": [[[1, 2, 3, 4, 7]]]}]})");
+  EXPECT_EQ(message_of(spec), spec.path + ": videos record 0 (V1) frame 0 box 0: category 7 is "
+                                          "not an index of \"categories\"");
+  spec.path = write("labels3.json", R"({"categories": ["drone"], "videos": [{"video": "V1",
+                                       "file": "v1.mp4", "frames": [[[1, 2, 3, 4, 0]]]}]})");
+  EXPECT_NE(message_of(spec).find("videos record 0 (V1): video file "), std::string::npos);
+  spec.videos = {"V2"};
+  EXPECT_NE(message_of(spec).find("no video named \"V2\""), std::string::npos);
 }
 
 }  // namespace
