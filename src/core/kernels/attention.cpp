@@ -1,0 +1,150 @@
+#include "jfd3/kernels/attention.h"
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "jfd3/error.h"
+
+namespace jfd3 {
+namespace {
+
+using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using ConstStrided = Eigen::Map<const RowMatrix, 0, Eigen::OuterStride<>>;
+using Strided = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
+
+// Query rows per task: enough to amortise a GEMM call per head, few enough to balance 2 threads.
+constexpr int64_t kRowsPerTask = 16;
+
+// In-place soft-max of one row.
+inline void softmax_row(float* s, int64_t n) {
+  float m = s[0];
+  for (int64_t j = 1; j < n; ++j) m = std::max(m, s[j]);
+  float sum = 0.0f;
+  for (int64_t j = 0; j < n; ++j) {
+    s[j] = std::exp(s[j] - m);
+    sum += s[j];
+  }
+  const float inv = 1.0f / sum;
+  for (int64_t j = 0; j < n; ++j) s[j] *= inv;
+}
+
+}  // namespace
+
+MhaWeights load_mha(const Weights& w, const std::string& name, int64_t d, int heads) {
+  if (heads <= 0 || d % heads != 0) {
+    throw Error(w.key(name), "d = " + std::to_string(d) + " is not divisible by " +
+                                 std::to_string(heads) + " heads");
+  }
+  const Weights s = w.sub(name);
+  LinearWeights in;
+  in.weight = s.get("in_proj_weight", {3 * d, d});
+  in.bias = s.get("in_proj_bias", {3 * d});
+  MhaWeights m;
+  m.heads = heads;
+  m.qk = slice_linear(in, 0, 2 * d);
+  m.v = slice_linear(in, 2 * d, 3 * d);
+  m.out = load_linear(s, "out_proj", d, d);
+  const float scale = 1.0f / std::sqrt(float(d / heads));
+  for (int64_t i = 0; i < d * d; ++i) m.qk.weight[i] *= scale;
+  for (int64_t i = 0; i < d; ++i) m.qk.bias[i] *= scale;
+  return m;
+}
+
+void attention_ref(ConstTensorView x, ConstTensorView pos, const MhaWeights& w, TensorView y) {
+  const int64_t t = x.dim(0), d = w.dim(), hd = w.head_dim();
+  if (x.rank() != 2 || x.dim(1) != d || y.shape() != x.shape() ||
+      (pos.data() != nullptr && pos.shape() != x.shape())) {
+    throw Error("attention_ref", "x " + x.shape().str() + ", pos " + pos.shape().str() + ", y " +
+                                     y.shape().str() + " for d = " + std::to_string(d));
+  }
+  // Test-only reference: plain vectors are fine here.
+  std::vector<float> q(t * d), k(t * d), v(t * d), o(t * d), s(t);
+  for (int64_t i = 0; i < t; ++i) {
+    for (int64_t r = 0; r < d; ++r) {
+      float aq = w.qk.bias[r], ak = w.qk.bias[d + r], av = w.v.bias[r];
+      for (int64_t c = 0; c < d; ++c) {
+        const float xv = x[i * d + c];
+        const float xp = pos.data() != nullptr ? xv + pos[i * d + c] : xv;
+        aq += xp * w.qk.weight[r * d + c];  // already scaled by 1/√hd
+        ak += xp * w.qk.weight[(d + r) * d + c];
+        av += xv * w.v.weight[r * d + c];
+      }
+      q[i * d + r] = aq;
+      k[i * d + r] = ak;
+      v[i * d + r] = av;
+    }
+  }
+  for (int64_t h = 0; h < w.heads; ++h) {
+    for (int64_t i = 0; i < t; ++i) {
+      for (int64_t j = 0; j < t; ++j) {
+        float acc = 0.0f;
+        for (int64_t c = h * hd; c < (h + 1) * hd; ++c) acc += q[i * d + c] * k[j * d + c];
+        s[j] = acc;
+      }
+      softmax_row(s.data(), t);
+      for (int64_t c = h * hd; c < (h + 1) * hd; ++c) {
+        float acc = 0.0f;
+        for (int64_t j = 0; j < t; ++j) acc += s[j] * v[j * d + c];
+        o[i * d + c] = acc;
+      }
+    }
+  }
+  linear_ref(ConstTensorView(o.data(), Shape{t, d}), w.out, Act::kNone, y);
+}
+
+MultiheadAttention::MultiheadAttention(MhaWeights w) : w_(std::move(w)) {
+  const int64_t d = w_.dim();
+  if (w_.heads <= 0 || d % w_.heads != 0 || w_.qk.out_features() != 2 * d ||
+      w_.v.out_features() != d || w_.qk.in_features() != d || w_.v.in_features() != d) {
+    throw Error("MultiheadAttention", "inconsistent weights for d = " + std::to_string(d));
+  }
+}
+
+void MultiheadAttention::prepare(int64_t tokens) {
+  const int64_t d = w_.dim();
+  tokens_ = tokens;
+  xp_.reshape(Shape{tokens, d});
+  qk_.reshape(Shape{tokens, 2 * d});
+  v_.reshape(Shape{tokens, d});
+  o_.reshape(Shape{tokens, d});
+  scores_.reshape(Shape{tokens, tokens});
+}
+
+void MultiheadAttention::forward(ConstTensorView x, ConstTensorView pos, TensorView y,
+                                 ThreadPool& pool) const {
+  const int64_t t = tokens_, d = w_.dim(), hd = w_.head_dim();
+  if (x.shape() != Shape{t, d} || y.shape() != x.shape() ||
+      (pos.data() != nullptr && pos.shape() != x.shape())) {
+    throw Error("MultiheadAttention", "x " + x.shape().str() + ", pos " + pos.shape().str() +
+                                          ", y " + y.shape().str() + " but prepared for " +
+                                          Shape{t, d}.str());
+  }
+  ConstTensorView qk_in = x;
+  if (pos.data() != nullptr) {
+    float* xp = xp_.data();
+    for (int64_t i = 0; i < t * d; ++i) xp[i] = x[i] + pos[i];
+    qk_in = xp_.view();
+  }
+  linear(qk_in, w_.qk, Act::kNone, qk_.view(), pool);
+  linear(x, w_.v, Act::kNone, v_.view(), pool);
+
+  const int64_t blocks = (t + kRowsPerTask - 1) / kRowsPerTask;
+  pool.parallel_for(blocks, [&](int64_t b0, int64_t b1) {
+    const int64_t r0 = b0 * kRowsPerTask, r1 = std::min(t, b1 * kRowsPerTask), n = r1 - r0;
+    Strided S(scores_.data() + r0 * t, n, t, Eigen::OuterStride<>(t));
+    for (int h = 0; h < w_.heads; ++h) {
+      ConstStrided Q(qk_.data() + r0 * 2 * d + h * hd, n, hd, Eigen::OuterStride<>(2 * d));
+      ConstStrided K(qk_.data() + d + h * hd, t, hd, Eigen::OuterStride<>(2 * d));
+      ConstStrided V(v_.data() + h * hd, t, hd, Eigen::OuterStride<>(d));
+      Strided O(o_.data() + r0 * d + h * hd, n, hd, Eigen::OuterStride<>(d));
+      S.noalias() = Q * K.transpose();
+      for (int64_t i = 0; i < n; ++i) softmax_row(&S(i, 0), t);
+      O.noalias() = S * V;
+    }
+  });
+  linear(o_.view(), w_.out, Act::kNone, y, pool);
+}
+
+}  // namespace jfd3

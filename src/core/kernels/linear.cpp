@@ -1,0 +1,100 @@
+#include "jfd3/kernels/linear.h"
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <cstring>
+
+#include "jfd3/error.h"
+
+namespace jfd3 {
+namespace {
+
+using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using ConstRowMap = Eigen::Map<const RowMatrix>;
+using RowMap = Eigen::Map<RowMatrix>;
+
+// A block of tokens is worth a task of its own above this many multiply-adds; below it the
+// hand-off costs more than the work (the decoder heads have out = 1 or 4).
+constexpr int64_t kMinMacsPerTask = 1 << 16;
+
+void check(ConstTensorView x, const LinearWeights& w, ConstTensorView y, const char* where) {
+  if (x.rank() != 2 || y.rank() != 2 || x.dim(1) != w.in_features() ||
+      y.dim(1) != w.out_features() || x.dim(0) != y.dim(0) ||
+      w.bias.numel() != w.out_features()) {
+    throw Error(where, "x " + x.shape().str() + ", y " + y.shape().str() + " do not fit weight " +
+                           w.weight.shape().str());
+  }
+}
+
+}  // namespace
+
+LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in, int64_t out) {
+  LinearWeights l;
+  const Weights s = w.sub(name);
+  l.weight = s.get("weight", {out, in});
+  l.bias = s.get("bias", {out});
+  return l;
+}
+
+LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end) {
+  if (begin < 0 || end > w.out_features() || begin >= end) {
+    throw Error("slice_linear", "rows [" + std::to_string(begin) + ", " + std::to_string(end) +
+                                    ") of " + w.weight.shape().str());
+  }
+  const int64_t in = w.in_features(), n = end - begin;
+  LinearWeights s;
+  s.weight.reshape(Shape{n, in});
+  s.bias.reshape(Shape{n});
+  std::memcpy(s.weight.data(), w.weight.data() + begin * in, sizeof(float) * n * in);
+  std::memcpy(s.bias.data(), w.bias.data() + begin, sizeof(float) * n);
+  return s;
+}
+
+LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b) {
+  if (a.in_features() != b.in_features()) {
+    throw Error("stack_linear", a.weight.shape().str() + " and " + b.weight.shape().str() +
+                                    " read different inputs");
+  }
+  const int64_t in = a.in_features(), na = a.out_features(), nb = b.out_features();
+  LinearWeights s;
+  s.weight.reshape(Shape{na + nb, in});
+  s.bias.reshape(Shape{na + nb});
+  std::memcpy(s.weight.data(), a.weight.data(), sizeof(float) * na * in);
+  std::memcpy(s.weight.data() + na * in, b.weight.data(), sizeof(float) * nb * in);
+  std::memcpy(s.bias.data(), a.bias.data(), sizeof(float) * na);
+  std::memcpy(s.bias.data() + na, b.bias.data(), sizeof(float) * nb);
+  return s;
+}
+
+void linear_ref(ConstTensorView x, const LinearWeights& w, Act act, TensorView y) {
+  check(x, w, y, "linear_ref");
+  const int64_t tokens = x.dim(0), in = w.in_features(), out = w.out_features();
+  for (int64_t t = 0; t < tokens; ++t) {
+    for (int64_t o = 0; o < out; ++o) {
+      float acc = 0.0f;
+      for (int64_t i = 0; i < in; ++i) acc += x[t * in + i] * w.weight[o * in + i];
+      y[t * out + o] = activate(act, acc + w.bias[o]);
+    }
+  }
+}
+
+void linear(ConstTensorView x, const LinearWeights& w, Act act, TensorView y, ThreadPool& pool) {
+  check(x, w, y, "linear");
+  const int64_t tokens = x.dim(0), in = w.in_features(), out = w.out_features();
+  const float* bias = w.bias.data();
+  const int64_t grain = std::max<int64_t>(1, kMinMacsPerTask / std::max<int64_t>(1, in * out));
+  pool.parallel_for(tokens, [&](int64_t begin, int64_t end) {
+    const int64_t n = end - begin;
+    ConstRowMap X(x.data() + begin * in, n, in);
+    ConstRowMap W(w.weight.data(), out, in);
+    RowMap Y(y.data() + begin * out, n, out);
+    Y.noalias() = X * W.transpose();
+    for (int64_t t = 0; t < n; ++t) {
+      float* row = y.data() + (begin + t) * out;
+      for (int64_t o = 0; o < out; ++o) row[o] += bias[o];
+      activate_inplace(act, row, out);
+    }
+  }, grain);
+}
+
+}  // namespace jfd3

@@ -1,0 +1,492 @@
+// D-FINE decoder for N (jfd3_spec.md §2.6), inference path only (§3: no denoising, no auxiliary
+// or pre-score heads, dec_score_head / LQE of the last layer only; pre_bbox_head is kept because
+// it gives r_init).
+//
+// Query selection (§2.6.1), T = h4·w4 + h5·w5 tokens, Q = min(300, T):
+//   M = concat(tokens(P4), tokens(P5))                             [T, 128]  "dec.memory"
+//   O = LN(Linear(M ⊙ valid))                                      [T, 128]  "dec.enc_output"
+//   L = enc_score_head(O)                                          [T, C]    "dec.enc_logits"
+//   idx = top-Q of max_c L                                         [Q]       "dec.topk_idx"
+//   t = O[idx]; r⁰ = σ(enc_bbox_head(t) + anchor_logit[idx])      [Q, 128], [Q, 4]
+// Layer i = 0, 1, 2 (§2.6.2), then FDR (§2.6.3):
+//   qpos = clamp(query_pos_head(r), ±10)
+//   t = norm1(t + MHA(t + qpos, t + qpos, t))
+//   ca = deform_attn(M, r, [sampling_offsets ‖ attention_weights](t + qpos))
+//   γ = σ(gate([t, ca])); t = gateway.norm(γ₁ ⊙ t + γ₂ ⊙ ca)
+//   t = norm3(clamp(t + linear2(act(linear1(t))), ±65504))                          "dec.layer{i}.t"
+//   i = 0: r_init = σ(pre_bbox_head(t) + logit_eps(r⁰))                              "dec.r_init"
+//   corners = dec_bbox_head.i(t + t_prev) + corners_prev           [Q, 132]  "dec.layer{i}.corners"
+//   d_e = Σ_n softmax(corners[33e : 33e + 33])_n · W(n); box = distance2bbox(r_init, d)  ".box"
+//   i = 2: logits = dec_score_head.2(t) + LQE(corners)             [Q, C]    "dec.logits"
+//   otherwise r = box, t_prev = t, corners_prev = corners.
+#include "jfd3/modules/dfine_decoder.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <string>
+#include <vector>
+
+#include "jfd3/error.h"
+#include "jfd3/kernels/attention.h"
+#include "jfd3/kernels/deform_attn.h"
+#include "jfd3/kernels/linear.h"
+#include "jfd3/kernels/norm.h"
+#include "jfd3/kernels/topk.h"
+
+namespace jfd3 {
+namespace {
+
+constexpr int64_t kHidden = 128;
+constexpr int kHeads = 8;
+constexpr int64_t kFeedforward = 512;
+constexpr int kLayers = 3;
+constexpr int kLevels = 2;
+constexpr int kPointsPerLevel = 6;  // num_points [6, 6]
+constexpr int64_t kMaxQueries = 300;
+constexpr int64_t kRegMax = 32;
+constexpr int64_t kBins = kRegMax + 1;  // 33 bins per edge
+constexpr int64_t kCorners = 4 * kBins;
+constexpr int kLqeTopK = 4;
+constexpr int64_t kLqeIn = 4 * (kLqeTopK + 1);  // 20
+constexpr int64_t kLqeHidden = 64;
+constexpr float kQueryPosClamp = 10.0f;
+constexpr float kFfnClamp = 65504.0f;  // fp16 range, kept for fidelity
+constexpr float kAnchorGrid = 0.05f;
+constexpr float kAnchorEps = 0.01f;
+constexpr float kLogitEps = 1e-5f;
+
+// MLP(in, hidden, out, L): L linears, `act` after all but the last (spec §2.6).
+struct Mlp {
+  LinearWeights layers[3];
+  int num_layers = 0;
+  Act act = Act::kSiLU;
+  mutable Tensor hidden[2];  // [rows, hidden]
+
+  void load(const Weights& w, const std::string& name, int64_t in, int64_t hid, int64_t out,
+            int n, Act a) {
+    num_layers = n;
+    act = a;
+    for (int i = 0; i < n; ++i) {
+      const int64_t li = i == 0 ? in : hid, lo = i == n - 1 ? out : hid;
+      layers[i] = load_linear(w, name + ".layers." + std::to_string(i), li, lo);
+    }
+  }
+  void prepare(int64_t rows) {
+    for (Tensor& h : hidden) h.reshape(Shape{rows, layers[0].out_features()});
+  }
+  void forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
+    ConstTensorView in = x;
+    for (int i = 0; i < num_layers - 1; ++i) {
+      linear(in, layers[i], act, hidden[i % 2].view(), pool);
+      in = hidden[i % 2].view();
+    }
+    linear(in, layers[num_layers - 1], Act::kNone, y, pool);
+  }
+};
+
+struct DecoderLayer {
+  MultiheadAttention self_attn;
+  LayerNormWeights norm1;
+  LinearWeights sampling;  // sampling_offsets [192] ‖ attention_weights [96], both read t + qpos
+  LinearWeights gate;      // [256, 256] over [t, ca]
+  LayerNormWeights gate_norm;
+  LinearWeights linear1, linear2;
+  LayerNormWeights norm3;
+};
+
+// σ(x) with PyTorch's formula; fine at both tails for float.
+inline float logistic(float x) { return 1.0f / (1.0f + std::exp(-x)); }
+
+// logit_eps of spec §2.6.3 (inverse_sigmoid with eps 1e-5 after clipping to [0, 1]).
+inline float logit_eps(float x) {
+  x = std::min(std::max(x, 0.0f), 1.0f);
+  return std::log(std::max(x, kLogitEps) / std::max(1.0f - x, kLogitEps));
+}
+
+// In-place soft-max over n values.
+inline void softmax(float* v, int64_t n) {
+  float m = v[0];
+  for (int64_t j = 1; j < n; ++j) m = std::max(m, v[j]);
+  float sum = 0.0f;
+  for (int64_t j = 0; j < n; ++j) {
+    v[j] = std::exp(v[j] - m);
+    sum += v[j];
+  }
+  for (int64_t j = 0; j < n; ++j) v[j] /= sum;
+}
+
+// trace_put that builds the name's std::string only when tracing (the frame loop allocates nothing).
+inline void put(Trace* trace, const char* name, ConstTensorView v) {
+  if (trace != nullptr) trace_put(trace, name, v);
+}
+
+// [C, N] map planes -> rows [N, C] of a token table.
+void map_to_tokens(const float* map, int64_t c, int64_t n, float* tokens) {
+  for (int64_t i = 0; i < c; ++i) {
+    for (int64_t t = 0; t < n; ++t) tokens[t * c + i] = map[i * n + t];
+  }
+}
+
+}  // namespace
+
+struct DfineDecoder::Impl {
+  Act act = Act::kSiLU;
+  int64_t num_classes = 0;
+  float reg_scale = 4.0f;  // c
+  float project[kBins];    // W(n), spec §2.6.3
+
+  // Query selection.
+  LinearWeights enc_proj, enc_score;
+  LayerNormWeights enc_norm;
+  Mlp enc_bbox_head;
+  // Decoder.
+  Mlp query_pos_head, pre_bbox_head;
+  Mlp dec_bbox_head[kLayers];
+  DecoderLayer layers[kLayers];
+  LinearWeights score_head;  // dec_score_head.2
+  Mlp lqe;                   // lqe_layers.2.reg_conf
+
+  // Per size.
+  int64_t h4 = 0, w4 = 0, h5 = 0, w5 = 0, tokens = 0, queries = 0;
+  DeformAttnParams deform;
+  Tensor anchor_logit;            // [T, 4], +inf where invalid
+  std::vector<uint8_t> valid;     // [T]
+  bool all_valid = true;
+  mutable std::vector<int64_t> idx;           // [Q]
+  mutable std::vector<int64_t> topk_scratch;  // [T]
+  mutable Tensor memory;      // [T, 128]
+  mutable Tensor enc_out;     // [T, 128]
+  mutable Tensor enc_logits;  // [T, C]
+  mutable Tensor enc_best;    // [T] max over classes
+  mutable Tensor idx_float;   // [Q] (trace only)
+  mutable Tensor t;           // [Q, 128] target
+  mutable Tensor ref;         // [Q, 4] r
+  mutable Tensor ref_logit;   // [Q, 4]
+  mutable Tensor r_init;      // [Q, 4]
+  mutable Tensor qpos;        // [Q, 128]
+  mutable Tensor z;           // [Q, 128] t + qpos, later t + t_prev
+  mutable Tensor attn;        // [Q, 128] self-attention, later the cross-attention output
+  mutable Tensor samp;        // [Q, 288]
+  mutable Tensor tc;          // [Q, 256] [t, ca]
+  mutable Tensor gamma;       // [Q, 256]
+  mutable Tensor ffn;         // [Q, 512]
+  mutable Tensor f;           // [Q, 128]
+  mutable Tensor t_prev;      // [Q, 128]
+  mutable Tensor corners;     // [Q, 132]
+  mutable Tensor corners_prev;  // [Q, 132]
+  mutable Tensor lqe_in;      // [Q, 20]
+  mutable Tensor lqe_out;     // [Q, 1]
+
+  void decode_boxes(TensorView box) const;
+  void quality(ThreadPool& pool) const;
+};
+
+// distance2bbox(r_init, Σ_n softmax(corners)·W(n), c) (spec §2.6.3 steps 4-5), PyTorch's order.
+void DfineDecoder::Impl::decode_boxes(TensorView box) const {
+  const float c = reg_scale;
+  for (int64_t q = 0; q < queries; ++q) {
+    float d[4];
+    for (int e = 0; e < 4; ++e) {
+      float p[kBins];
+      std::memcpy(p, corners.data() + q * kCorners + e * kBins, sizeof(p));
+      softmax(p, kBins);
+      float acc = 0.0f;
+      for (int64_t n = 0; n < kBins; ++n) acc += p[n] * project[n];
+      d[e] = acc;
+    }
+    const float* r = r_init.data() + q * 4;
+    const float x1 = r[0] - (0.5f * c + d[0]) * (r[2] / c);
+    const float y1 = r[1] - (0.5f * c + d[1]) * (r[3] / c);
+    const float x2 = r[0] + (0.5f * c + d[2]) * (r[2] / c);
+    const float y2 = r[1] + (0.5f * c + d[3]) * (r[3] / c);
+    float* b = box.data() + q * 4;
+    b[0] = (x1 + x2) / 2.0f;
+    b[1] = (y1 + y2) / 2.0f;
+    b[2] = x2 - x1;
+    b[3] = y2 - y1;
+  }
+}
+
+// LQE input: per edge the top-4 bin probabilities (descending) and their mean, edge-major.
+void DfineDecoder::Impl::quality(ThreadPool& pool) const {
+  for (int64_t q = 0; q < queries; ++q) {
+    for (int e = 0; e < 4; ++e) {
+      float p[kBins];
+      std::memcpy(p, corners.data() + q * kCorners + e * kBins, sizeof(p));
+      softmax(p, kBins);
+      std::partial_sort(p, p + kLqeTopK, p + kBins, [](float a, float b) { return a > b; });
+      float* s = lqe_in.data() + q * kLqeIn + e * (kLqeTopK + 1);
+      float sum = 0.0f;
+      for (int k = 0; k < kLqeTopK; ++k) {
+        s[k] = p[k];
+        sum += p[k];
+      }
+      s[kLqeTopK] = sum / float(kLqeTopK);
+    }
+  }
+  lqe.forward(lqe_in, lqe_out.view(), pool);
+}
+
+DfineDecoder::DfineDecoder() : impl_(std::make_unique<Impl>()) {}
+DfineDecoder::~DfineDecoder() = default;
+DfineDecoder::DfineDecoder(DfineDecoder&&) noexcept = default;
+DfineDecoder& DfineDecoder::operator=(DfineDecoder&&) noexcept = default;
+
+void DfineDecoder::load(const Weights& w, Act activation) {
+  Impl& m = *impl_;
+  m.act = activation;
+  const std::vector<int64_t> score_shape = w.shape_of("dec_score_head.2.weight");
+  if (score_shape.size() != 2 || score_shape[1] != kHidden || score_shape[0] < 1) {
+    throw Error(w.key("dec_score_head.2.weight"),
+                "expected [C, 128], found rank " + std::to_string(score_shape.size()));
+  }
+  const int64_t c = score_shape[0];
+  m.num_classes = c;
+
+  // Constants (spec §2.6, §2.8): reg_scale may be int64 or float32; Weights::scalar converts.
+  const float up = std::fabs(w.scalar("up"));
+  m.reg_scale = std::fabs(w.scalar("reg_scale"));
+  if (!(m.reg_scale > 0.0f)) throw Error(w.key("reg_scale"), "must be non-zero");
+  // W(n) with the reference's float32 operations (weighting_function).
+  const float a1 = up * m.reg_scale, a2 = a1 * 2.0f;
+  const float step = std::pow(a1 + 1.0f, float(2.0 / double(kRegMax - 2)));
+  const int64_t half = kRegMax / 2;
+  m.project[0] = -a2;
+  for (int64_t i = half - 1, k = 1; i >= 1; --i, ++k) m.project[k] = -std::pow(step, float(i)) + 1.0f;
+  m.project[half] = 0.0f;
+  for (int64_t i = 1; i < half; ++i) m.project[half + i] = std::pow(step, float(i)) - 1.0f;
+  m.project[kRegMax] = a2;
+
+  m.enc_proj = load_linear(w, "enc_output.proj", kHidden, kHidden);
+  m.enc_norm = load_layer_norm(w, "enc_output.norm", kHidden);
+  m.enc_score = load_linear(w, "enc_score_head", kHidden, c);
+  m.enc_bbox_head.load(w, "enc_bbox_head", kHidden, kHidden, 4, 3, activation);
+  m.query_pos_head.load(w, "query_pos_head", 4, 2 * kHidden, kHidden, 2, activation);
+  m.pre_bbox_head.load(w, "pre_bbox_head", kHidden, kHidden, 4, 3, activation);
+  for (int i = 0; i < kLayers; ++i) {
+    m.dec_bbox_head[i].load(w, "dec_bbox_head." + std::to_string(i), kHidden, kHidden, kCorners,
+                            3, activation);
+  }
+  m.score_head = load_linear(w, "dec_score_head.2", kHidden, c);
+  m.lqe.load(w, "decoder.lqe_layers.2.reg_conf", kLqeIn, kLqeHidden, 1, 2, activation);
+
+  const int64_t points = kLevels * kPointsPerLevel;
+  for (int i = 0; i < kLayers; ++i) {
+    const std::string p = "decoder.layers." + std::to_string(i) + ".";
+    DecoderLayer& l = m.layers[i];
+    l.self_attn = MultiheadAttention(load_mha(w, p + "self_attn", kHidden, kHeads));
+    l.norm1 = load_layer_norm(w, p + "norm1", kHidden);
+    l.sampling = stack_linear(
+        load_linear(w, p + "cross_attn.sampling_offsets", kHidden, kHeads * points * 2),
+        load_linear(w, p + "cross_attn.attention_weights", kHidden, kHeads * points));
+    // The per-point offset scale is 1/P_l by construction; the kernel computes it, so check the
+    // stored buffer agrees rather than trusting either silently.
+    const Tensor nps = w.get(p + "cross_attn.num_points_scale", {points});
+    for (int64_t k = 0; k < points; ++k) {
+      if (std::fabs(nps[k] - 1.0f / float(kPointsPerLevel)) > 1e-6f) {
+        throw Error(w.key(p + "cross_attn.num_points_scale"),
+                    "expected 1/" + std::to_string(kPointsPerLevel) + " for every point");
+      }
+    }
+    l.gate = load_linear(w, p + "gateway.gate", 2 * kHidden, 2 * kHidden);
+    l.gate_norm = load_layer_norm(w, p + "gateway.norm", kHidden);
+    l.linear1 = load_linear(w, p + "linear1", kHidden, kFeedforward);
+    l.linear2 = load_linear(w, p + "linear2", kFeedforward, kHidden);
+    l.norm3 = load_layer_norm(w, p + "norm3", kHidden);
+  }
+}
+
+int64_t DfineDecoder::num_classes() const { return impl_->num_classes; }
+int64_t DfineDecoder::num_queries() const { return impl_->queries; }
+
+void DfineDecoder::prepare(int64_t h4, int64_t w4, int64_t h5, int64_t w5) {
+  Impl& m = *impl_;
+  if (m.num_classes == 0) throw Error("decoder", "prepare() before load()");
+  if (h4 <= 0 || w4 <= 0 || h5 <= 0 || w5 <= 0) {
+    throw Error("decoder", "empty level " + std::to_string(h4) + "x" + std::to_string(w4) +
+                               " / " + std::to_string(h5) + "x" + std::to_string(w5));
+  }
+  m.h4 = h4, m.w4 = w4, m.h5 = h5, m.w5 = w5;
+  const int64_t n4 = h4 * w4, n5 = h5 * w5, t = n4 + n5;
+  const int64_t q = std::min(kMaxQueries, t);
+  const int64_t c = m.num_classes;
+  m.tokens = t;
+  m.queries = q;
+
+  m.deform.heads = kHeads;
+  m.deform.offset_scale = 0.5f;
+  m.deform.num_levels = kLevels;
+  m.deform.levels[0] = {h4, w4, 0, kPointsPerLevel};
+  m.deform.levels[1] = {h5, w5, n4, kPointsPerLevel};
+
+  // Anchors (spec §2.6.1 step 2) in the reference's float32 operations.
+  m.anchor_logit.reshape(Shape{t, 4});
+  m.valid.assign(t, 1);
+  m.all_valid = true;
+  const int64_t hs[kLevels] = {h4, h5}, ws[kLevels] = {w4, w5};
+  int64_t row = 0;
+  for (int l = 0; l < kLevels; ++l) {
+    const float wh = float(double(kAnchorGrid) * std::pow(2.0, l));
+    for (int64_t y = 0; y < hs[l]; ++y) {
+      for (int64_t x = 0; x < ws[l]; ++x, ++row) {
+        const float a[4] = {(float(x) + 0.5f) / float(ws[l]), (float(y) + 0.5f) / float(hs[l]), wh,
+                            wh};
+        bool ok = true;
+        for (float v : a) ok = ok && v > kAnchorEps && v < 1.0f - kAnchorEps;
+        for (int k = 0; k < 4; ++k) {
+          m.anchor_logit[row * 4 + k] = ok ? std::log(a[k] / (1.0f - a[k])) : INFINITY;
+        }
+        m.valid[row] = ok ? 1 : 0;
+        m.all_valid = m.all_valid && ok;
+      }
+    }
+  }
+
+  m.idx.assign(q, 0);
+  m.topk_scratch.assign(t, 0);
+  m.memory.reshape(Shape{t, kHidden});
+  m.enc_out.reshape(Shape{t, kHidden});
+  m.enc_logits.reshape(Shape{t, c});
+  m.enc_best.reshape(Shape{t});
+  m.idx_float.reshape(Shape{q});
+  for (Tensor* x : {&m.t, &m.qpos, &m.z, &m.attn, &m.f, &m.t_prev}) x->reshape(Shape{q, kHidden});
+  for (Tensor* x : {&m.ref, &m.ref_logit, &m.r_init}) x->reshape(Shape{q, 4});
+  m.samp.reshape(Shape{q, m.layers[0].sampling.out_features()});
+  m.tc.reshape(Shape{q, 2 * kHidden});
+  m.gamma.reshape(Shape{q, 2 * kHidden});
+  m.ffn.reshape(Shape{q, kFeedforward});
+  m.corners.reshape(Shape{q, kCorners});
+  m.corners_prev.reshape(Shape{q, kCorners});
+  m.lqe_in.reshape(Shape{q, kLqeIn});
+  m.lqe_out.reshape(Shape{q, 1});
+  m.enc_bbox_head.prepare(q);
+  m.query_pos_head.prepare(q);
+  m.pre_bbox_head.prepare(q);
+  for (Mlp& h : m.dec_bbox_head) h.prepare(q);
+  m.lqe.prepare(q);
+  for (DecoderLayer& l : m.layers) l.self_attn.prepare(q);
+}
+
+void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logits, Tensor& boxes,
+                           ThreadPool& pool, Trace* trace) const {
+  const Impl& m = *impl_;
+  if (p4.shape() != Shape{kHidden, m.h4, m.w4} || p5.shape() != Shape{kHidden, m.h5, m.w5}) {
+    throw Error("decoder", "inputs " + p4.shape().str() + ", " + p5.shape().str() +
+                               " but prepared for " + Shape{kHidden, m.h4, m.w4}.str() + ", " +
+                               Shape{kHidden, m.h5, m.w5}.str());
+  }
+  const int64_t t_count = m.tokens, q_count = m.queries, c = m.num_classes;
+  const int64_t n4 = m.h4 * m.w4, n5 = m.h5 * m.w5;
+
+  // --- Query selection (§2.6.1) ---
+  map_to_tokens(p4.data(), kHidden, n4, m.memory.data());                   // [n4, 128]
+  map_to_tokens(p5.data(), kHidden, n5, m.memory.data() + n4 * kHidden);    // [n5, 128]
+  put(trace, "dec.memory", m.memory);
+  linear(m.memory, m.enc_proj, Act::kNone, m.enc_out.view(), pool);        // [T, 128]
+  if (!m.all_valid) {
+    // M ⊙ valid: a zeroed token projects to the bias alone.
+    for (int64_t i = 0; i < t_count; ++i) {
+      if (!m.valid[i]) std::copy(m.enc_proj.bias.data(), m.enc_proj.bias.data() + kHidden,
+                                 m.enc_out.data() + i * kHidden);
+    }
+  }
+  layer_norm(m.enc_out, ConstTensorView(), m.enc_norm, m.enc_out.view(), pool);
+  linear(m.enc_out, m.enc_score, Act::kNone, m.enc_logits.view(), pool);   // [T, C]
+  put(trace, "dec.enc_output", m.enc_out);
+  put(trace, "dec.enc_logits", m.enc_logits);
+  for (int64_t i = 0; i < t_count; ++i) {
+    const float* l = m.enc_logits.data() + i * c;
+    m.enc_best[i] = *std::max_element(l, l + c);
+  }
+  topk(m.enc_best.data(), t_count, q_count, m.idx.data(), m.topk_scratch.data());
+  for (int64_t q = 0; q < q_count; ++q) {
+    const int64_t i = m.idx[q];
+    std::copy(m.enc_out.data() + i * kHidden, m.enc_out.data() + (i + 1) * kHidden,
+              m.t.data() + q * kHidden);
+  }
+  m.enc_bbox_head.forward(m.t, m.ref_logit.view(), pool);                  // [Q, 4]
+  for (int64_t q = 0; q < q_count; ++q) {
+    for (int k = 0; k < 4; ++k) {
+      const float v = m.ref_logit[q * 4 + k] + m.anchor_logit[m.idx[q] * 4 + k];
+      m.ref[q * 4 + k] = logistic(v);
+    }
+  }
+  if (trace != nullptr) {
+    for (int64_t q = 0; q < q_count; ++q) m.idx_float[q] = float(m.idx[q]);
+    trace_put(trace, "dec.topk_idx", m.idx_float);
+    trace_put(trace, "dec.ref0", m.ref);
+    trace_put(trace, "dec.content", m.t);
+  }
+
+  // --- Decoder layers with FDR (§2.6.2, §2.6.3) ---
+  const int64_t qd = q_count * kHidden;
+  logits.reshape(Shape{q_count, c});
+  boxes.reshape(Shape{q_count, 4});
+  for (int i = 0; i < kLayers; ++i) {
+    const DecoderLayer& l = m.layers[i];
+
+    m.query_pos_head.forward(m.ref, m.qpos.view(), pool);                  // [Q, 128]
+    for (int64_t k = 0; k < qd; ++k) {
+      m.qpos[k] = std::min(std::max(m.qpos[k], -kQueryPosClamp), kQueryPosClamp);
+    }
+    l.self_attn.forward(m.t, m.qpos, m.attn.view(), pool);
+    layer_norm(m.t, m.attn, l.norm1, m.t.view(), pool);
+
+    for (int64_t k = 0; k < qd; ++k) m.z[k] = m.t[k] + m.qpos[k];
+    linear(m.z, l.sampling, Act::kNone, m.samp.view(), pool);              // [Q, 288]
+    deform_attn(m.memory, m.ref, m.samp, m.deform, m.attn.view(), pool);  // ca [Q, 128]
+
+    for (int64_t q = 0; q < q_count; ++q) {
+      std::copy(m.t.data() + q * kHidden, m.t.data() + (q + 1) * kHidden, m.tc.data() + q * 2 * kHidden);
+      std::copy(m.attn.data() + q * kHidden, m.attn.data() + (q + 1) * kHidden,
+                m.tc.data() + q * 2 * kHidden + kHidden);
+    }
+    linear(m.tc, l.gate, Act::kSigmoid, m.gamma.view(), pool);             // [Q, 256]
+    for (int64_t q = 0; q < q_count; ++q) {
+      const float* g = m.gamma.data() + q * 2 * kHidden;
+      const float* tq = m.t.data() + q * kHidden;
+      const float* ca = m.attn.data() + q * kHidden;
+      float* out = m.f.data() + q * kHidden;
+      for (int64_t k = 0; k < kHidden; ++k) out[k] = g[k] * tq[k] + g[kHidden + k] * ca[k];
+    }
+    layer_norm(m.f, ConstTensorView(), l.gate_norm, m.t.view(), pool);
+
+    linear(m.t, l.linear1, m.act, m.ffn.view(), pool);                     // [Q, 512]
+    linear(m.ffn, l.linear2, Act::kNone, m.f.view(), pool);                // [Q, 128]
+    layer_norm(m.t, m.f, l.norm3, m.t.view(), pool, kFfnClamp);
+    if (trace != nullptr) trace_put(trace, "dec.layer" + std::to_string(i) + ".t", m.t);
+
+    if (i == 0) {
+      m.pre_bbox_head.forward(m.t, m.r_init.view(), pool);                 // [Q, 4] logits
+      for (int64_t k = 0; k < q_count * 4; ++k) {
+        m.r_init[k] = logistic(m.r_init[k] + logit_eps(m.ref[k]));
+      }
+      put(trace, "dec.r_init", m.r_init);
+      m.dec_bbox_head[0].forward(m.t, m.corners.view(), pool);             // t + 0, + 0
+    } else {
+      for (int64_t k = 0; k < qd; ++k) m.z[k] = m.t[k] + m.t_prev[k];
+      m.dec_bbox_head[i].forward(m.z, m.corners.view(), pool);
+      for (int64_t k = 0; k < q_count * kCorners; ++k) m.corners[k] += m.corners_prev[k];
+    }
+    const bool last = i == kLayers - 1;
+    m.decode_boxes(last ? boxes.view() : m.ref.view());
+    if (trace != nullptr) {
+      trace_put(trace, "dec.layer" + std::to_string(i) + ".corners", m.corners);
+      trace_put(trace, "dec.layer" + std::to_string(i) + ".box", last ? boxes.view() : m.ref.view());
+    }
+    if (last) break;
+    std::copy(m.t.data(), m.t.data() + qd, m.t_prev.data());
+    std::copy(m.corners.data(), m.corners.data() + q_count * kCorners, m.corners_prev.data());
+  }
+
+  linear(m.t, m.score_head, Act::kNone, logits.view(), pool);              // [Q, C]
+  m.quality(pool);
+  for (int64_t q = 0; q < q_count; ++q) {
+    for (int64_t k = 0; k < c; ++k) logits[q * c + k] += m.lqe_out[q];
+  }
+  put(trace, "dec.logits", logits);
+  put(trace, "dec.boxes", boxes);
+}
+
+}  // namespace jfd3
