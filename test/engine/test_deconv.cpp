@@ -64,6 +64,7 @@ TEST(Deconv2d, MatchesReferenceOverSweptShapes) {
       const Shape out = deconv.output_shape(x.shape());
       ASSERT_EQ(out[1], (c.h - 1) * c.stride - 2 * c.pad + c.k + c.out_pad) << describe(c);
       Tensor y, ref(out);
+      deconv.prepare(x.shape());
       deconv.forward(x, y, pool);
       deconv2d_ref(x, w, p, epi, ref);
       ASSERT_EQ(y.shape(), ref.shape()) << describe(c);
@@ -86,6 +87,7 @@ TEST(Deconv2d, MimoCaseByHand) {
   Deconv2d deconv(w, Deconv2dParams::make(2, 1));
   ThreadPool pool(1);
   Tensor y;
+  deconv.prepare(x.shape());
   deconv.forward(x, y, pool);
   ASSERT_EQ(y.shape(), (Shape{1, 2, 2}));
   EXPECT_FLOAT_EQ(y[0], 0.5f + 2.0f * w.weight[1 * 4 + 1]);
@@ -105,6 +107,7 @@ TEST(Deconv2d, WritesIntoChannelSlice) {
   Tensor big(Shape{6, 10, 12});
   big.fill(-7.0f);
   ThreadPool pool(2);
+  deconv.prepare(x.shape());
   deconv.forward(x, TensorView(big.data() + 2 * 120, Shape{2, 10, 12}), pool);
   Tensor ref(Shape{2, 10, 12});
   deconv2d_ref(x, w, Deconv2dParams::make(2, 1), Epilogue{Act::kReLU, 1.0f, 0.0f}, ref);
@@ -124,6 +127,10 @@ TEST(Deconv2d, RejectsMismatchedInput) {
   w.bias = Tensor(Shape{2});
   Deconv2d deconv(w, Deconv2dParams::make(2, 1));
   EXPECT_THROW(deconv.output_shape(Shape{3, 8, 8}), jfd3::Error);
+  deconv.prepare(Shape{4, 8, 8});
+  ThreadPool pool(1);
+  Tensor y;
+  EXPECT_THROW(deconv.forward(Tensor(Shape{4, 8, 9}), y, pool), jfd3::Error);  // not prepared
   ConvWeights bad;
   bad.weight = Tensor(Shape{4, 2, 4, 4});
   bad.bias = Tensor(Shape{3});

@@ -10,8 +10,11 @@
 //
 // Deconv2d gathers instead of scattering: output row r receives input rows i with
 // a = r + pad_h − i·s_h ∈ [0, kh), so every (output channel, output row) is one independent task
-// that owns its row (no write conflicts between threads, no atomics), and the fused epilogue runs
-// while the row is hot. deconv2d_ref is the scatter loop of the formula, kept compiled for tests.
+// that owns its row (no write conflicts between threads, no atomics). Within the row, output
+// columns are split into their s_w phases (q ≡ φ mod s_w); each phase is a plain correlation with
+// the taps b ≡ φ + pad_w (mod s_w), accumulated contiguously in a phase-major scratch row, and
+// the fused epilogue interleaves the phases back into the output. deconv2d_ref is the scatter
+// loop of the formula, kept compiled for tests.
 #pragma once
 
 #include <cstdint>
@@ -49,8 +52,10 @@ class Deconv2d {
   Deconv2d(ConvWeights weights, Deconv2dParams params, Epilogue epilogue = {});
 
   Shape output_shape(const Shape& input) const;
-  // y is reshaped to output_shape(x) (the TensorView form writes into a preshaped view, e.g. a
-  // channel slice of a concatenation buffer). Allocates nothing.
+  // Sizes the phase scratch for inputs of `input` shape.
+  void prepare(const Shape& input);
+  // x must have the prepared shape. y is reshaped to output_shape(x) (the TensorView form writes
+  // into a preshaped view, e.g. a channel slice of a concatenation buffer). Allocates nothing.
   void forward(ConstTensorView x, Tensor& y, ThreadPool& pool) const;
   void forward(ConstTensorView x, TensorView y, ThreadPool& pool) const;
 
@@ -65,6 +70,8 @@ class Deconv2d {
   Tensor bias_;
   Deconv2dParams p_;
   Epilogue epi_;
+  Shape prepared_;
+  mutable Tensor acc_;  // [Cout, H_out, W_out]: each output row's phases, phase-major
 };
 
 }  // namespace jfd3

@@ -82,12 +82,20 @@ Shape Deconv2d::output_shape(const Shape& in) const {
   return Shape{cout_, ho, wo};
 }
 
+void Deconv2d::prepare(const Shape& in) {
+  acc_.reshape(output_shape(in));
+  prepared_ = in;
+}
+
 void Deconv2d::forward(ConstTensorView x, Tensor& y, ThreadPool& pool) const {
   y.reshape(output_shape(x.shape()));
   forward(x, y.view(), pool);
 }
 
 void Deconv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
+  if (x.shape() != prepared_) {
+    throw Error("Deconv2d", "input " + x.shape().str() + " but prepared for " + prepared_.str());
+  }
   const Shape out = output_shape(x.shape());
   if (y.shape() != out) {
     throw Error("Deconv2d", "output view " + y.shape().str() + ", expected " + out.str());
@@ -100,8 +108,8 @@ void Deconv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const 
       [&](int64_t begin, int64_t end) {
         for (int64_t t = begin; t < end; ++t) {
           const int64_t o = t / ho, r = t % ho, grp = o / cout_g;
-          float* yr = y.data() + (o * ho + r) * wo;
-          std::fill(yr, yr + wo, 0.0f);
+          float* acc = acc_.data() + t * wo;  // phase φ's columns at acc[start(φ) ...]
+          std::fill(acc, acc + wo, 0.0f);
           for (int64_t a = 0; a < kh_; ++a) {
             // Input row i contributes to output row r through tap a iff r = i·s − pad + a.
             const int64_t num = r + p_.pad_h - a;
@@ -110,19 +118,30 @@ void Deconv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const 
             for (int64_t cg = 0; cg < cin_g; ++cg) {
               const float* xr = x.data() + ((grp * cin_g + cg) * h + i) * w;
               const float* wk = wt_.data() + ((o * cin_g + cg) * kh_ + a) * kw_;
-              for (int64_t b = 0; b < kw_; ++b) {
-                // Input columns j with output column q = j·s − pad + b inside [0, wo).
-                const int64_t off = b - p_.pad_w;
-                const int64_t j0 = off >= 0 ? 0 : (-off + sw - 1) / sw;
-                const int64_t j1 =
-                    std::min<int64_t>(w, wo - 1 - off < 0 ? 0 : (wo - 1 - off) / sw + 1);
-                const float wv = wk[b];
-                for (int64_t j = j0; j < j1; ++j) yr[j * sw + off] += wv * xr[j];
+              float* acc_phase = acc;
+              for (int64_t phase = 0; phase < sw; ++phase) {
+                // Output columns q = phase + s·m, m < n; tap b reads input column m + d with
+                // d = (phase + pad − b) / s (exact: b ≡ phase + pad mod s).
+                const int64_t n = (wo - phase + sw - 1) / sw;
+                for (int64_t b = (phase + p_.pad_w) % sw; b < kw_; b += sw) {
+                  const int64_t d = (phase + p_.pad_w - b) / sw;
+                  const int64_t m0 = std::max<int64_t>(0, -d), m1 = std::min<int64_t>(n, w - d);
+                  const float wv = wk[b];
+                  for (int64_t m = m0; m < m1; ++m) acc_phase[m] += wv * xr[m + d];
+                }
+                acc_phase += n;
               }
             }
           }
+          // Epilogue, interleaving the phases back: column q = phase + s·m.
+          float* yr = y.data() + (o * ho + r) * wo;
           const float bo = bias_[o];
-          for (int64_t q = 0; q < wo; ++q) yr[q] = epi_(yr[q] + bo);
+          const float* acc_phase = acc;
+          for (int64_t phase = 0; phase < sw; ++phase) {
+            const int64_t n = (wo - phase + sw - 1) / sw;
+            for (int64_t m = 0; m < n; ++m) yr[phase + m * sw] = epi_(acc_phase[m] + bo);
+            acc_phase += n;
+          }
         }
       },
       4);

@@ -249,6 +249,8 @@ void Fdd::prepare(int64_t h, int64_t w) {
   m.feat_extract0.prepare(Shape{3, h, w});
   m.feat_extract1.prepare(full);
   m.feat_extract2.prepare(half);
+  m.feat_extract3.prepare(quarter);
+  m.feat_extract4.prepare(half);
   m.feat_extract5.prepare(full);
   for (int l = 0; l < 3; ++l) {
     m.encoder[l].prepare(Shape{c << l, h >> l, w >> l});
