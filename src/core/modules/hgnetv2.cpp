@@ -307,15 +307,16 @@ void HgnetStages::prepare(int64_t h4, int64_t w4) {
   m.h4 = h4;
   m.w4 = w4;
   Shape in{kB0Stages[0].in, h4, w4};
-  for (HgStage& st : m.stages) {
+  for (int i = 0; i < 4; ++i) {
+    HgStage& st = m.stages[i];
     if (st.cfg.downsample) {
       st.downsample.prepare(in);
       in = st.downsample.output_shape(in);
     }
     for (HgBlock& b : st.blocks) b.prepare(in[1], in[2]);
     in = Shape{st.cfg.out, in[1], in[2]};
-    if (&st == &m.stages[0]) m.stage0.reshape(in);
-    if (&st == &m.stages[1]) m.stage1.reshape(in);
+    if (i == 0) m.stage0.reshape(in);
+    if (i == 1) m.stage1.reshape(in);
   }
 }
 
