@@ -145,7 +145,7 @@ int run(int argc, char** argv) {
   std::cerr << "[jfd3_blur] " << source->describe() << ": " << source->planned()
             << " frames x " << run.copies << " copies -> " << run.out_dir << "\n";
   const nlohmann::json summary = run_blur_dataset(*source, run, std::cerr);
-  std::cout << format_blur_summary(summary);
+  std::cout << format_blur_summary(summary, run.out_dir);
   return 0;
 }
 

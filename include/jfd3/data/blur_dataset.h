@@ -90,7 +90,7 @@ nlohmann::json run_blur_dataset(FrameSource& source, const BlurRunOptions& optio
                                 std::ostream& progress);
 
 // The summary as a few human lines (level histogram, targets missed, counts, where it went).
-std::string format_blur_summary(const nlohmann::json& summary);
+std::string format_blur_summary(const nlohmann::json& summary, const std::string& out_dir);
 
 // The options as JSON (recorded with the dataset, so anyone can rebuild the same files).
 nlohmann::json to_json(const BlurOptions& options);

@@ -536,8 +536,7 @@ json run_blur_dataset(FrameSource& source, const BlurRunOptions& opt, std::ostre
     levels[n] = level_count[n];
     if (level_count[n]) psnr[n] = psnr_by_level[n].to_json();
   }
-  json summary = {{"out_dir", opt.out_dir},
-                  {"source", source.describe()},
+  json summary = {{"source", source.describe()},
                   {"frames", frames},
                   {"images", image_id},
                   {"annotations", annotation_id},
@@ -566,12 +565,11 @@ json run_blur_dataset(FrameSource& source, const BlurRunOptions& opt, std::ostre
   return summary;
 }
 
-std::string format_blur_summary(const json& s) {
+std::string format_blur_summary(const json& s, const std::string& out_dir) {
   std::ostringstream o;
   o << "jfd3_blur: " << s.value("frames", 0) << " sharp frames -> " << s.value("images", 0)
     << " blurred images, " << s.value("annotations", 0) << " boxes ("
-    << s.value("negative_frames", 0) << " frames without boxes) in " << s.value("out_dir", "")
-    << "\n";
+    << s.value("negative_frames", 0) << " frames without boxes) in " << out_dir << "\n";
   o << "  blur levels (PSNR dB):";
   const json& levels = s["levels"];
   for (BlurLevel l : kAllLevels) {
