@@ -7,6 +7,13 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 option(JFD3_WERROR "Treat compiler warnings as errors (CI turns this on)" OFF)
+# The engine is built from source on the machine that runs it (a gimbal computer), so by default
+# it uses every vector extension that CPU has (Eigen then runs AVX2/AVX-512 instead of SSE2).
+# Set JFD3_MARCH="" (or e.g. "x86-64-v3") for a binary that must run on other CPUs.
+set(JFD3_MARCH "native" CACHE STRING "-march= value for the engine (empty: compiler default)")
+if(JFD3_MARCH)
+  add_compile_options(-march=${JFD3_MARCH})
+endif()
 set(JFD3_WARNINGS -Wall -Wextra)
 if(JFD3_WERROR)
   list(APPEND JFD3_WARNINGS -Werror)
@@ -127,7 +134,8 @@ if(CATKIN_ENABLE_TESTING)
     get_filename_component(test_name ${test_source} NAME_WE)
     catkin_add_gtest(${test_name} ${test_source})
     target_link_libraries(${test_name} jfd3_core gtest_main)
-    target_compile_definitions(${test_name} PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}")
+    target_compile_definitions(${test_name} PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}"
+                                                   JFD3_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
     target_compile_options(${test_name} PRIVATE ${JFD3_WARNINGS})
     add_dependencies(${test_name} jfd3_golden)
   endforeach()
