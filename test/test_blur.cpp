@@ -267,7 +267,8 @@ TEST(Targeting, BalancedIsExactPerBlockOfThree) {
   EXPECT_EQ(count[static_cast<int>(BlurLevel::kSevere)], 100);
   o.targeting = LevelTargeting::kMix;
   o.mix = {0, 1, 0};
-  for (uint64_t i = 0; i < 20; ++i) EXPECT_EQ(jfd3::data::target_level_for(o, i), BlurLevel::kModerate);
+  for (uint64_t i = 0; i < 20; ++i)
+    EXPECT_EQ(jfd3::data::target_level_for(o, i), BlurLevel::kModerate);
 }
 
 TEST(Targeting, LandsInRangeOnARealFrame) {

@@ -25,8 +25,11 @@ using nlohmann::json;
 
 // A GT annotation record.
 json box(int64_t image, int64_t cat, double x, double y, double w, double h, int crowd = 0) {
-  return {{"image_id", image}, {"category_id", cat}, {"bbox", {x, y, w, h}},
-          {"area", w * h},     {"iscrowd", crowd}};
+  return {{"image_id", image},
+          {"category_id", cat},
+          {"bbox", {x, y, w, h}},
+          {"area", w * h},
+          {"iscrowd", crowd}};
 }
 // A detection record.
 json det(int64_t image, int64_t cat, double x, double y, double w, double h, double score) {
@@ -38,21 +41,23 @@ CocoDataset make_gt(int n_images, std::vector<json> annotations, int n_categorie
                     std::vector<json> image_attrs = {}) {
   json images = json::array();
   for (int i = 1; i <= n_images; ++i) {
-    json im = {{"id", i}, {"file_name", "img" + std::to_string(i) + ".png"},
-               {"width", 640}, {"height", 512}};
+    json im = {{"id", i},
+               {"file_name", "img" + std::to_string(i) + ".png"},
+               {"width", 640},
+               {"height", 512}};
     if (image_attrs.size() >= static_cast<size_t>(i)) im.update(image_attrs[i - 1]);
     images.push_back(im);
   }
   json cats = json::array();
-  for (int c = 1; c <= n_categories; ++c) cats.push_back({{"id", c}, {"name", "c" + std::to_string(c)}});
+  for (int c = 1; c <= n_categories; ++c)
+    cats.push_back({{"id", c}, {"name", "c" + std::to_string(c)}});
   for (size_t i = 0; i < annotations.size(); ++i) annotations[i]["id"] = i + 1;
   return jfd3::data::parse_coco_gt(
       {{"images", images}, {"annotations", json(annotations)}, {"categories", cats}}, "gt.json");
 }
 
 CocoMetrics evaluate(const CocoDataset& gt, const std::vector<json>& dets, int category = -1) {
-  const std::vector<CocoAnnotation> dt =
-      jfd3::data::parse_coco_results(json(dets), "dt.json", gt);
+  const std::vector<CocoAnnotation> dt = jfd3::data::parse_coco_results(json(dets), "dt.json", gt);
   const CocoEvaluator ev(gt, dt);
   return jfd3::data::summarize(ev.accumulate_all(), ev.params(), category);
 }
@@ -84,8 +89,8 @@ TEST(CocoEval, BoxIouMatchesMaskApi) {
 }
 
 TEST(CocoEval, PerfectDetectionsGiveOne) {
-  const CocoDataset gt = make_gt(2, {box(1, 1, 10, 10, 20, 20), box(1, 1, 100, 100, 50, 40),
-                                     box(2, 1, 300, 200, 120, 110)});
+  const CocoDataset gt = make_gt(
+      2, {box(1, 1, 10, 10, 20, 20), box(1, 1, 100, 100, 50, 40), box(2, 1, 300, 200, 120, 110)});
   const CocoMetrics m = evaluate(gt, jfd3::data::gt_as_results(gt).get<std::vector<json>>());
   // Precision is TP / (TP + FP + eps): 1 - 2.2e-16 after the first TP, exactly 1 from the
   // second on (2 + eps rounds to 2), and the interpolation takes the maximum to the right.
@@ -102,7 +107,8 @@ TEST(CocoEval, PerfectDetectionsGiveOne) {
 
 TEST(CocoEval, AllMissesGiveZero) {
   const CocoDataset gt = make_gt(1, {box(1, 1, 10, 10, 20, 20)});
-  const CocoMetrics m = evaluate(gt, {det(1, 1, 200, 200, 20, 20, 0.9), det(1, 1, 0, 0, 5, 5, 0.8)});
+  const CocoMetrics m =
+      evaluate(gt, {det(1, 1, 200, 200, 20, 20, 0.9), det(1, 1, 0, 0, 5, 5, 0.8)});
   EXPECT_EQ(m.AP, 0.0);
   EXPECT_EQ(m.AP50, 0.0);
   EXPECT_EQ(m.AR100, 0.0);
@@ -178,8 +184,7 @@ TEST(CocoEval, IouTieGoesToTheLaterGroundTruth) {
   // t >= .70 (6): D misses: FP, TP -> recall 0, .5; precision 0, .5 -> .5 up to recall .5, then
   // 0: (51 * .5) / 101.
   const CocoDataset gt = make_gt(1, {box(1, 1, 0, 0, 10, 10), box(1, 1, 4, 0, 10, 10)});
-  const CocoMetrics m =
-      evaluate(gt, {det(1, 1, 2, 0, 10, 10, 0.9), det(1, 1, 0, 0, 10, 10, 0.8)});
+  const CocoMetrics m = evaluate(gt, {det(1, 1, 2, 0, 10, 10, 0.9), det(1, 1, 0, 0, 10, 10, 0.8)});
   EXPECT_NEAR(m.AP, (4 * 1.0 + 6 * two_step(0.5, 0)) / 10, kTol);
 }
 
@@ -190,11 +195,10 @@ TEST(CocoEval, CrowdRegionsAreIgnoredAndMatchMany) {
   //   r  [200,200,10,10] .90: TP.
   // t = .50: c2 also matches the crowd (a crowd GT takes any number): ignored -> TP only: 1.
   // t >= .55: c2 is an FP before r: recall 0, 1; precision 0, .5 -> .5 everywhere.
-  const CocoDataset gt =
-      make_gt(1, {box(1, 1, 0, 0, 100, 100, 1), box(1, 1, 200, 200, 10, 10)});
-  const CocoMetrics m = evaluate(gt, {det(1, 1, 10, 10, 20, 20, 0.95),
-                                      det(1, 1, 90, 0, 20, 10, 0.92),
-                                      det(1, 1, 200, 200, 10, 10, 0.90)});
+  const CocoDataset gt = make_gt(1, {box(1, 1, 0, 0, 100, 100, 1), box(1, 1, 200, 200, 10, 10)});
+  const CocoMetrics m =
+      evaluate(gt, {det(1, 1, 10, 10, 20, 20, 0.95), det(1, 1, 90, 0, 20, 10, 0.92),
+                    det(1, 1, 200, 200, 10, 10, 0.90)});
   EXPECT_NEAR(m.AP, (1.0 + 9 * 0.5) / 10, kTol);
   EXPECT_DOUBLE_EQ(m.AP50, 1.0);
   EXPECT_NEAR(m.AP75, 0.5, kTol);
@@ -208,8 +212,8 @@ TEST(CocoEval, CrowdRegionsAreIgnoredAndMatchMany) {
 TEST(CocoEval, EmptyImagesContributeOnlyTheirFalsePositives) {
   const CocoDataset gt = make_gt(3, {box(1, 1, 0, 0, 10, 10)});
   // Images 2 and 3 have no GT. A low-scored FP there changes nothing.
-  EXPECT_DOUBLE_EQ(
-      evaluate(gt, {det(1, 1, 0, 0, 10, 10, 0.9), det(2, 1, 0, 0, 10, 10, 0.1)}).AP, 1.0);
+  EXPECT_DOUBLE_EQ(evaluate(gt, {det(1, 1, 0, 0, 10, 10, 0.9), det(2, 1, 0, 0, 10, 10, 0.1)}).AP,
+                   1.0);
   // A high-scored one comes first: FP, TP -> .5.
   EXPECT_NEAR(evaluate(gt, {det(1, 1, 0, 0, 10, 10, 0.9), det(3, 1, 0, 0, 10, 10, 0.95)}).AP, 0.5,
               kTol);
@@ -221,7 +225,8 @@ TEST(CocoEval, MaxDetsCutOff) {
   // 100 higher-scored misses push the hit to rank 101 of its image: cut at maxDets 100.
   const CocoDataset gt = make_gt(1, {box(1, 1, 0, 0, 10, 10)});
   std::vector<json> dets;
-  for (int i = 0; i < 100; ++i) dets.push_back(det(1, 1, 100 + 11 * i, 300, 10, 10, 0.99 - i * 1e-3));
+  for (int i = 0; i < 100; ++i)
+    dets.push_back(det(1, 1, 100 + 11 * i, 300, 10, 10, 0.99 - i * 1e-3));
   dets.push_back(det(1, 1, 0, 0, 10, 10, 0.5));
   const CocoMetrics cut = evaluate(gt, dets);
   EXPECT_EQ(cut.AP, 0.0);
@@ -247,10 +252,11 @@ TEST(CocoEval, MaxDetsCutOff) {
 TEST(CocoEval, SmallMediumLarge) {
   // GT s 10x10 (100, small), m 40x50 (2000, medium), l 100x100 (10000, large).
   // Detections: s exact (.9), a miss of area 2000 (.8), l exact (.7).
-  const CocoDataset gt = make_gt(
-      1, {box(1, 1, 0, 0, 10, 10), box(1, 1, 100, 0, 40, 50), box(1, 1, 300, 0, 100, 100)});
-  const CocoMetrics m = evaluate(gt, {det(1, 1, 0, 0, 10, 10, 0.9), det(1, 1, 100, 300, 40, 50, 0.8),
-                                      det(1, 1, 300, 0, 100, 100, 0.7)});
+  const CocoDataset gt =
+      make_gt(1, {box(1, 1, 0, 0, 10, 10), box(1, 1, 100, 0, 40, 50), box(1, 1, 300, 0, 100, 100)});
+  const CocoMetrics m =
+      evaluate(gt, {det(1, 1, 0, 0, 10, 10, 0.9), det(1, 1, 100, 300, 40, 50, 0.8),
+                    det(1, 1, 300, 0, 100, 100, 0.7)});
   // all: TP, FP, TP of 3 GT -> recall 1/3 1/3 2/3, precision 1 .5 .667 -> interpolated
   // 1 .667 .667: 1 at thresholds 0 .. .33 (34), 2/3 at .34 .. .66 (33), 0 above 2/3.
   EXPECT_NEAR(m.AP, (34 + 33 * 2.0 / 3.0) / 101, kTol);
@@ -275,19 +281,19 @@ TEST(CocoEval, SmallMediumLarge) {
   json a = box(1, 1, 0, 0, 10, 10);
   a["area"] = 2000;
   const CocoDataset by_field = make_gt(1, {a});
-  const CocoMetrics f = evaluate(by_field, jfd3::data::gt_as_results(by_field).get<std::vector<json>>());
+  const CocoMetrics f =
+      evaluate(by_field, jfd3::data::gt_as_results(by_field).get<std::vector<json>>());
   EXPECT_DOUBLE_EQ(f.AP_medium, 1.0);
   EXPECT_EQ(f.AP_small, -1.0);  // the detection matched an ignored GT: ignored, no GT left
 }
 
 TEST(CocoEval, AllClassesIsTheMeanOverClassesWithGroundTruth) {
   // Class 1: perfect (1). Class 2: TP, FP, TP (253/303). Class 3: a detection, no GT (-1).
-  const CocoDataset gt =
-      make_gt(1,
-              {box(1, 1, 0, 0, 10, 10), box(1, 2, 100, 0, 10, 10), box(1, 2, 200, 0, 10, 10)}, 3);
+  const CocoDataset gt = make_gt(
+      1, {box(1, 1, 0, 0, 10, 10), box(1, 2, 100, 0, 10, 10), box(1, 2, 200, 0, 10, 10)}, 3);
   const std::vector<json> dets = {det(1, 1, 0, 0, 10, 10, 0.9), det(1, 2, 100, 0, 10, 10, 0.9),
-                     det(1, 2, 100, 0, 10, 10, 0.8), det(1, 2, 200, 0, 10, 10, 0.7),
-                     det(1, 3, 0, 0, 10, 10, 0.9)};
+                                  det(1, 2, 100, 0, 10, 10, 0.8), det(1, 2, 200, 0, 10, 10, 0.7),
+                                  det(1, 3, 0, 0, 10, 10, 0.9)};
   EXPECT_DOUBLE_EQ(evaluate(gt, dets, 0).AP, 1.0);
   EXPECT_NEAR(evaluate(gt, dets, 1).AP, 253.0 / 303.0, kTol);
   EXPECT_EQ(evaluate(gt, dets, 2).AP, -1.0);
@@ -296,9 +302,9 @@ TEST(CocoEval, AllClassesIsTheMeanOverClassesWithGroundTruth) {
 
 TEST(CocoEval, BreakdownByImageAttribute) {
   // Image 1 (mild) found, image 2 (severe) missed, image 3 (no attribute) found.
-  const CocoDataset gt = make_gt(
-      3, {box(1, 1, 0, 0, 10, 10), box(2, 1, 0, 0, 10, 10), box(3, 1, 0, 0, 10, 10)}, 1,
-      {{{"blur_level", "mild"}}, {{"blur_level", "severe"}}, json::object()});
+  const CocoDataset gt =
+      make_gt(3, {box(1, 1, 0, 0, 10, 10), box(2, 1, 0, 0, 10, 10), box(3, 1, 0, 0, 10, 10)}, 1,
+              {{{"blur_level", "mild"}}, {{"blur_level", "severe"}}, json::object()});
   const std::vector<CocoAnnotation> dt = jfd3::data::parse_coco_results(
       json::array({det(1, 1, 0, 0, 10, 10, 0.9), det(3, 1, 0, 0, 10, 10, 0.8)}), "dt.json", gt);
   const jfd3::data::EvalReport r = jfd3::data::evaluate_report(gt, dt, {"blur_level"});
@@ -324,13 +330,14 @@ TEST(CocoEval, BreakdownByImageAttribute) {
   EXPECT_THROW(jfd3::data::evaluate_report(gt, dt, {"no_such_attribute"}), jfd3::Error);
 }
 
-// --- bad input ------------------------------------------------------------------------------------
+// --- bad input
+// ------------------------------------------------------------------------------------
 
 class BadInput : public ::testing::Test {
  protected:
   std::string write(const std::string& name, const std::string& text) {
-    const std::string path = ::testing::TempDir() + "jfd3_eval_" + std::to_string(::getpid()) +
-                             "_" + name;
+    const std::string path =
+        ::testing::TempDir() + "jfd3_eval_" + std::to_string(::getpid()) + "_" + name;
     std::ofstream(path) << text;
     paths_.push_back(path);
     return path;
@@ -369,8 +376,8 @@ TEST_F(BadInput, MissingFile) {
 TEST_F(BadInput, NanWidthNamesTheRecord) {
   const CocoDataset gt = jfd3::data::read_coco_gt(write("gt.json", gt_text_));
   // Python's json.dump writes NaN as a bare token.
-  const std::string dt = write(
-      "dt.json", R"([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5], "score": 0.5},
+  const std::string dt =
+      write("dt.json", R"([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5], "score": 0.5},
                      {"image_id": 2, "category_id": 1, "bbox": [0, 0, NaN, 5], "score": 0.5}])");
   EXPECT_EQ(message_of([&] { jfd3::data::read_coco_results(dt, gt); }),
             dt + ": record 1 (image_id 2): bbox width is NaN");
@@ -378,40 +385,42 @@ TEST_F(BadInput, NanWidthNamesTheRecord) {
 
 TEST_F(BadInput, NegativeSizeUnknownImageAndMissingScore) {
   const CocoDataset gt = jfd3::data::read_coco_gt(write("gt.json", gt_text_));
-  const std::string neg =
-      write("neg.json", R"([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, -2], "score": 1}])");
+  const std::string neg = write(
+      "neg.json", R"([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, -2], "score": 1}])");
   EXPECT_EQ(message_of([&] { jfd3::data::read_coco_results(neg, gt); }),
             neg + ": record 0 (image_id 1): bbox height is negative (-2)");
   const std::string unknown = write(
       "unknown.json", R"([{"image_id": 123, "category_id": 1, "bbox": [0, 0, 5, 5], "score": 1}])");
-  EXPECT_NE(message_of([&] { jfd3::data::read_coco_results(unknown, gt); })
-                .find(": record 0 (image_id 123): image_id 123 is not an image of"),
+  EXPECT_NE(message_of([&] {
+              jfd3::data::read_coco_results(unknown, gt);
+            }).find(": record 0 (image_id 123): image_id 123 is not an image of"),
             std::string::npos);
   const std::string no_score =
       write("noscore.json", R"([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5]}])");
   EXPECT_EQ(message_of([&] { jfd3::data::read_coco_results(no_score, gt); }),
             no_score + ": record 0 (image_id 1): score is missing (null)");
-  const std::string infinite = write(
-      "inf.json", R"([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5], "score": Infinity}])");
+  const std::string infinite =
+      write("inf.json",
+            R"([{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5], "score": Infinity}])");
   EXPECT_EQ(message_of([&] { jfd3::data::read_coco_results(infinite, gt); }),
             infinite + ": record 0 (image_id 1): score is infinite");
 }
 
 TEST_F(BadInput, GroundTruthRecords) {
-  const std::string bad_image = write(
-      "gt_img.json", R"({"images": [{"id": 1}], "categories": [{"id": 1}],
+  const std::string bad_image =
+      write("gt_img.json", R"({"images": [{"id": 1}], "categories": [{"id": 1}],
                          "annotations": [{"id": 5, "image_id": 9, "category_id": 1,
                                           "bbox": [0, 0, 1, 1]}]})");
   EXPECT_EQ(message_of([&] { jfd3::data::read_coco_gt(bad_image); }),
             bad_image + ": annotations record 0 (id 5): image_id 9 is not in \"images\"");
-  const std::string bad_box = write(
-      "gt_box.json", R"({"images": [{"id": 1}], "categories": [{"id": 1}],
+  const std::string bad_box =
+      write("gt_box.json", R"({"images": [{"id": 1}], "categories": [{"id": 1}],
                          "annotations": [{"id": 5, "image_id": 1, "category_id": 1,
                                           "bbox": [0, 0, 1]}]})");
   EXPECT_EQ(message_of([&] { jfd3::data::read_coco_gt(bad_box); }),
             bad_box + ": annotations record 0 (id 5): bbox must be [x, y, w, h] (found [0,0,1])");
-  const std::string dup = write("gt_dup.json",
-                                R"({"images": [{"id": 1}, {"id": 1}], "categories": []})");
+  const std::string dup =
+      write("gt_dup.json", R"({"images": [{"id": 1}, {"id": 1}], "categories": []})");
   EXPECT_EQ(message_of([&] { jfd3::data::read_coco_gt(dup); }),
             dup + ": images record 1 (id 1): duplicate image id");
   const std::string not_coco = write("gt_list.json", "[1, 2]");

@@ -114,7 +114,7 @@ TEST_F(Tools, TrivialBaselines) {
   const jfd3::data::EvalReport empty = jfd3::data::evaluate_report(gt, {}, {"blur_level"});
   EXPECT_EQ(empty.overall.all.AP, 0.0);
   EXPECT_EQ(empty.overall.all.AR100, 0.0);
-  EXPECT_EQ(empty.overall.per_class[1].AP, 0.0);  // bird
+  EXPECT_EQ(empty.overall.per_class[1].AP, 0.0);           // bird
   EXPECT_EQ(empty.by[0].groups[0].per_class[1].AP, -1.0);  // severe: no bird there
 }
 
@@ -142,14 +142,17 @@ TEST_F(Tools, EvalBadInputFailsAndWritesNothing) {
               jfd3::data::read_coco_results(kFixtures + "/dt_unknown_image.json", g);
             }).find("dt_unknown_image.json: record 1 (image_id 123): image_id 123 is not an image"),
             std::string::npos);
-  EXPECT_NE(message_of([&] { jfd3::data::read_coco_results(kFixtures + "/malformed.json", g); })
-                .find("malformed.json: malformed JSON: parse error at line 3"),
+  EXPECT_NE(message_of([&] {
+              jfd3::data::read_coco_results(kFixtures + "/malformed.json", g);
+            }).find("malformed.json: malformed JSON: parse error at line 3"),
             std::string::npos);
-  EXPECT_NE(message_of([&] { jfd3::data::read_coco_gt(path("missing_gt.json")); })
-                .find("missing_gt.json: cannot open"),
+  EXPECT_NE(message_of([&] {
+              jfd3::data::read_coco_gt(path("missing_gt.json"));
+            }).find("missing_gt.json: cannot open"),
             std::string::npos);
-  EXPECT_NE(message_of([&] { jfd3::data::evaluate_report(g, {}, {"no_such_attribute"}); })
-                .find("no image has the attribute \"no_such_attribute\""),
+  EXPECT_NE(message_of([&] {
+              jfd3::data::evaluate_report(g, {}, {"no_such_attribute"});
+            }).find("no image has the attribute \"no_such_attribute\""),
             std::string::npos);
 }
 
@@ -189,8 +192,10 @@ TEST_F(Tools, BlurRealVideoLabelsThenEvaluate) {
   ASSERT_TRUE(fs::exists(labels)) << "real data not found: " << labels
                                   << " (expects ../shared/data beside the repository; set "
                                      "JFD3_DATA_DIR)";
-  Result r = blur("--split " + labels + " --videos IR_AIRPLANE_005 --step 100 --max-frames 3 "
-                  "--mono --length-max 128 --seed 1 --progress 0 --out " + path("ds"));
+  Result r = blur("--split " + labels +
+                  " --videos IR_AIRPLANE_005 --step 100 --max-frames 3 "
+                  "--mono --length-max 128 --seed 1 --progress 0 --out " +
+                  path("ds"));
   ASSERT_EQ(r.rc, 0) << r.err;
   const json j = json::parse(slurp(path("ds/annotations.json")));
   const json src = json::parse(slurp(labels));
@@ -208,15 +213,14 @@ TEST_F(Tools, BlurRealVideoLabelsThenEvaluate) {
     EXPECT_EQ(im["distance_bin"], video["distance_bin"]);
     EXPECT_TRUE(im.contains("target_level"));
     boxes += video["frames"][100 * i].size();
-    const cv::Mat b = cv::imread(path("ds/" + im["file_name"].get<std::string>()),
-                                 cv::IMREAD_UNCHANGED);
+    const cv::Mat b =
+        cv::imread(path("ds/" + im["file_name"].get<std::string>()), cv::IMREAD_UNCHANGED);
     EXPECT_EQ(b.channels(), 1);
     EXPECT_EQ(b.cols, 320);
   }
   ASSERT_EQ(j["annotations"].size(), boxes);
   EXPECT_EQ(j["annotations"][0]["bbox"][0].get<double>(), video["frames"][0][0][0].get<double>());
-  EXPECT_EQ(j["annotations"][0]["category_id"].get<int>(),
-            video["frames"][0][0][4].get<int>() + 1);
+  EXPECT_EQ(j["annotations"][0]["category_id"].get<int>(), video["frames"][0][0][4].get<int>() + 1);
   EXPECT_EQ(j["categories"][0]["name"], "drone");
 
   // The perfect baseline and the SCR report on it, in-process.
@@ -233,8 +237,8 @@ TEST_F(Tools, BlurRealVideoLabelsThenEvaluate) {
 
 TEST_F(Tools, BlurBadInputNamesTheRecordAndWritesNoDataset) {
   // A COCO image file that is missing: the run stops, no annotations.json appears.
-  const std::string coco = write(
-      "coco.json", R"({"images": [{"id": 4, "file_name": "gone.png"}], "categories": []})");
+  const std::string coco =
+      write("coco.json", R"({"images": [{"id": 4, "file_name": "gone.png"}], "categories": []})");
   const Result r = blur("--coco " + coco + " --out " + path("o"));
   EXPECT_EQ(r.rc, 1);
   EXPECT_NE(r.err.find("coco.json: images record 0 (id 4): "), std::string::npos) << r.err;
@@ -258,13 +262,15 @@ TEST_F(Tools, BlurBadInputNamesTheRecordAndWritesNoDataset) {
   spec.path = write("labels.json",
                     R"({"categories": ["drone"], "videos": [{"video": "V1", "file": "v1.mp4",
                         "frames": [[], [[1, 2, -3, 4, 0]]]}]})");
-  EXPECT_EQ(message_of(spec), spec.path + ": videos record 0 (V1) frame 1 box 0: bbox "
-                                          "width/height is negative");
+  EXPECT_EQ(message_of(spec), spec.path +
+                                  ": videos record 0 (V1) frame 1 box 0: bbox "
+                                  "width/height is negative");
   spec.path = write("labels2.json",
                     R"({"categories": ["drone"], "videos": [{"video": "V1", "file": "v1.mp4",
                         "frames": [[[1, 2, 3, 4, 7]]]}]})");
-  EXPECT_EQ(message_of(spec), spec.path + ": videos record 0 (V1) frame 0 box 0: category 7 is "
-                                          "not an index of \"categories\"");
+  EXPECT_EQ(message_of(spec), spec.path +
+                                  ": videos record 0 (V1) frame 0 box 0: category 7 is "
+                                  "not an index of \"categories\"");
   spec.path = write("labels3.json", R"({"categories": ["drone"], "videos": [{"video": "V1",
                                        "file": "v1.mp4", "frames": [[[1, 2, 3, 4, 0]]]}]})");
   EXPECT_NE(message_of(spec).find("videos record 0 (V1): video file "), std::string::npos);

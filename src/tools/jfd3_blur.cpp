@@ -142,8 +142,8 @@ int run(int argc, char** argv) {
   run.command_line = args.command_line("jfd3_blur");
 
   std::unique_ptr<FrameSource> source = open_frame_source(spec);
-  std::cerr << "[jfd3_blur] " << source->describe() << ": " << source->planned()
-            << " frames x " << run.copies << " copies -> " << run.out_dir << "\n";
+  std::cerr << "[jfd3_blur] " << source->describe() << ": " << source->planned() << " frames x "
+            << run.copies << " copies -> " << run.out_dir << "\n";
   const nlohmann::json summary = run_blur_dataset(*source, run, std::cerr);
   std::cout << format_blur_summary(summary, run.out_dir);
   return 0;

@@ -104,9 +104,9 @@ int run(int argc, char** argv) {
   // Render before writing anything, so a failure leaves no partial set of outputs.
   cv::Mat plot;
   if (!plot_out.empty()) {
-    plot = draw_pr_curves(report_curves(report),
-                          "precision-recall at IoU 0.5" +
-                              (by.empty() ? std::string() : " by " + by.front()));
+    plot = draw_pr_curves(
+        report_curves(report),
+        "precision-recall at IoU 0.5" + (by.empty() ? std::string() : " by " + by.front()));
   }
   if (!json_out.empty()) write_json_atomic(json_out, to_json(report));
   if (!plot.empty()) write_image_atomic(plot_out, plot);

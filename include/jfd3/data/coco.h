@@ -28,9 +28,9 @@ struct CocoAnnotation {
   int64_t image_id = 0;
   int64_t category_id = 0;
   double x = 0, y = 0, w = 0, h = 0;  // bbox
-  double area = 0;       // GT: the "area" field, w*h when absent; results: always w*h
-  bool iscrowd = false;  // GT only
-  double score = 1.0;    // results only
+  double area = 0;                    // GT: the "area" field, w*h when absent; results: always w*h
+  bool iscrowd = false;               // GT only
+  double score = 1.0;                 // results only
 };
 
 struct CocoCategory {

@@ -37,9 +37,9 @@ namespace jfd3 {
 namespace data {
 
 struct EvalParams {
-  std::vector<double> iou_thrs;  // np.linspace(.5, .95, 10)
-  std::vector<double> rec_thrs;  // np.linspace(0, 1, 101)
-  std::vector<int> max_dets;     // {1, 10, 100}
+  std::vector<double> iou_thrs;                      // np.linspace(.5, .95, 10)
+  std::vector<double> rec_thrs;                      // np.linspace(0, 1, 101)
+  std::vector<int> max_dets;                         // {1, 10, 100}
   std::vector<std::pair<double, double>> area_rngs;  // all, small, medium, large
   std::vector<std::string> area_labels;
 
@@ -85,11 +85,11 @@ class CocoEvaluator {
 
  private:
   struct ImageEval {
-    bool present = false;              // false: no GT and no detection (pycocotools' None)
-    std::vector<double> dt_scores;     // [D], sorted descending
-    std::vector<uint8_t> dt_matched;   // [T][D]
-    std::vector<uint8_t> dt_ignored;   // [T][D]
-    std::vector<uint8_t> gt_ignored;   // [G]
+    bool present = false;             // false: no GT and no detection (pycocotools' None)
+    std::vector<double> dt_scores;    // [D], sorted descending
+    std::vector<uint8_t> dt_matched;  // [T][D]
+    std::vector<uint8_t> dt_ignored;  // [T][D]
+    std::vector<uint8_t> gt_ignored;  // [G]
   };
   const ImageEval& image_eval(size_t k, size_t a, size_t i) const {
     return evals_[(k * params_.area_rngs.size() + a) * image_ids_.size() + i];

@@ -23,7 +23,7 @@ namespace jfd3 {
 namespace data {
 
 struct EvalGroup {
-  std::string label;  // "all" or the attribute value
+  std::string label;                  // "all" or the attribute value
   size_t images = 0, gt = 0, dt = 0;  // gt: non-crowd boxes; dt: detections of GT categories
   CocoMetrics all;
   std::vector<CocoMetrics> per_class;  // by category index (categories sorted by id)
@@ -60,11 +60,11 @@ void print_report(std::ostream& out, const EvalReport& report);
 std::vector<PrCurve> report_curves(const EvalReport& report);
 
 struct ScrOptions {
-  std::string image_root;    // file_name / sharp_file are relative to it
-  std::string feature_root;  // if set: <feature_root>/<file_name without extension>.npy maps
-  double margin = 20.0;      // background ring width, in image pixels
-  std::vector<std::string> by;  // default: blur_level when the images have it
-  int64_t progress_every = 500; // images between progress lines on stderr; <= 0: none
+  std::string image_root;        // file_name / sharp_file are relative to it
+  std::string feature_root;      // if set: <feature_root>/<file_name without extension>.npy maps
+  double margin = 20.0;          // background ring width, in image pixels
+  std::vector<std::string> by;   // default: blur_level when the images have it
+  int64_t progress_every = 500;  // images between progress lines on stderr; <= 0: none
 };
 
 // Mean SCR of the non-crowd GT boxes of the blurred images (file_name), of their sharp

@@ -12,9 +12,9 @@ namespace jfd3 {
 namespace data {
 
 struct PrCurve {
-  std::string label;               // legend text, e.g. "severe  AP50 0.412"
-  std::vector<double> recall;      // x, in [0, 1]
-  std::vector<double> precision;   // y, in [0, 1]; < 0 = undefined
+  std::string label;              // legend text, e.g. "severe  AP50 0.412"
+  std::vector<double> recall;     // x, in [0, 1]
+  std::vector<double> precision;  // y, in [0, 1]; < 0 = undefined
 };
 
 // An 8-bit BGR image of the curves.

@@ -63,8 +63,8 @@ class ImageFolderSource : public FrameSource {
   explicit ImageFolderSource(const SourceSpec& spec) : spec_(spec) {
     std::error_code ec;
     if (!fs::is_directory(spec.path, ec)) throw Error(spec.path, "not a folder");
-    static const char* const kExt[] = {".png", ".jpg", ".jpeg", ".tif", ".tiff",
-                                       ".bmp", ".pgm", ".ppm"};
+    static const char* const kExt[] = {".png",  ".jpg", ".jpeg", ".tif",
+                                       ".tiff", ".bmp", ".pgm",  ".ppm"};
     std::vector<std::string> all;
     for (const auto& entry : fs::recursive_directory_iterator(spec.path)) {
       if (!entry.is_regular_file()) continue;
@@ -120,8 +120,8 @@ class CocoSource : public FrameSource {
     if (pos_ >= chosen_.size()) return false;
     const size_t i = chosen_[pos_++];
     const CocoImage& im = gt_.images[i];
-    const std::string where = spec_.path + ": images record " + std::to_string(i) + " (id " +
-                              std::to_string(im.id) + ")";
+    const std::string where =
+        spec_.path + ": images record " + std::to_string(i) + " (id " + std::to_string(im.id) + ")";
     try {
       f.image = maybe_mono(read_image(join_path(root_, im.file_name)), spec_.mono);
     } catch (const Error& e) {
@@ -228,8 +228,8 @@ class VideoLabelSource : public FrameSource {
           const std::string at =
               where + " frame " + std::to_string(f) + " box " + std::to_string(b) + ": ";
           if (!box.is_array() || box.size() != 5) {
-            throw Error(spec.path, at + "expected [x, y, w, h, category] (found " + box.dump() +
-                                       ")");
+            throw Error(spec.path,
+                        at + "expected [x, y, w, h, category] (found " + box.dump() + ")");
           }
           SourceBox sb;
           try {
@@ -239,8 +239,8 @@ class VideoLabelSource : public FrameSource {
             sb.h = json_number(box[3], "bbox height");
             const int64_t c = json_integer(box[4], "category");
             if (c < 0 || c >= static_cast<int64_t>(categories_.size())) {
-              throw Error("", "category " + std::to_string(c) + " is not an index of " +
-                                  "\"categories\"");
+              throw Error(
+                  "", "category " + std::to_string(c) + " is not an index of " + "\"categories\"");
             }
             sb.category_id = c + 1;
           } catch (const Error& e) {
@@ -278,8 +278,8 @@ class VideoLabelSource : public FrameSource {
         continue;
       }
       const std::string file = join_path(root_, video.file);
-      const std::string where = spec_.path + ": videos record " + std::to_string(video.index) +
-                                " (" + video.name + ")";
+      const std::string where =
+          spec_.path + ": videos record " + std::to_string(video.index) + " (" + video.name + ")";
       if (f_ == 0 && !capture_.isOpened()) {
         if (!capture_.open(file)) throw Error(where, "cannot open video " + file);
         decoded_ = 0;
@@ -452,8 +452,8 @@ json run_blur_dataset(FrameSource& source, const BlurRunOptions& opt, std::ostre
       } catch (const Error& e) {
         throw Error(frame.name, e.what());
       }
-      const std::string file = "blurred/" + frame.name +
-                               (opt.copies > 1 ? "_b" + std::to_string(copy) : "") + ".png";
+      const std::string file =
+          "blurred/" + frame.name + (opt.copies > 1 ? "_b" + std::to_string(copy) : "") + ".png";
       write_image_atomic(join_path(opt.out_dir, file), r.blurred);
 
       json rec = frame.attributes.is_object() ? frame.attributes : json::object();
@@ -504,8 +504,10 @@ json run_blur_dataset(FrameSource& source, const BlurRunOptions& opt, std::ostre
       const double t = elapsed(), rate = frames / std::max(t, 1e-9);
       const size_t planned = std::max(source.planned(), frames);
       char line[160];
-      std::snprintf(line, sizeof line, "[jfd3_blur] %zu/%zu frames (%zu images), %.1f frames/s, "
-                    "ETA %s\n", frames, planned, static_cast<size_t>(image_id), rate,
+      std::snprintf(line, sizeof line,
+                    "[jfd3_blur] %zu/%zu frames (%zu images), %.1f frames/s, "
+                    "ETA %s\n",
+                    frames, planned, static_cast<size_t>(image_id), rate,
                     duration_text((planned - frames) / rate).c_str());
       progress << line << std::flush;
     }
@@ -524,8 +526,8 @@ json run_blur_dataset(FrameSource& source, const BlurRunOptions& opt, std::ostre
                 {"copies", opt.copies},
                 {"options", to_json(opt.blur)},
                 {"command", opt.command_line},
-                {"blur_levels_db", {{"severe", {10, 20}}, {"moderate", {20, 22.5}},
-                                    {"mild", {22.5, 32}}}}}},
+                {"blur_levels_db",
+                 {{"severe", {10, 20}}, {"moderate", {20, 22.5}}, {"mild", {22.5, 32}}}}}},
               {"images", std::move(images)},
               {"annotations", std::move(annotations)},
               {"categories", std::move(cats)}};

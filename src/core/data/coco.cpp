@@ -19,8 +19,8 @@ std::string record_label(const std::string& array, size_t index, const json& rec
   label += std::to_string(index);
   if (record.is_object() && record.contains(key)) {
     const json& id = record[key];
-    label += std::string(" (") + key + " " + (id.is_string() ? id.get<std::string>() : id.dump()) +
-             ")";
+    label +=
+        std::string(" (") + key + " " + (id.is_string() ? id.get<std::string>() : id.dump()) + ")";
   }
   return label;
 }
@@ -55,8 +55,8 @@ const json& array_member(const json& doc, const char* key, const std::string& wh
     return kEmpty;
   }
   if (!it->is_array()) {
-    throw Error(where, std::string("\"") + key + "\" must be an array (found " +
-                           it->type_name() + ")");
+    throw Error(where,
+                std::string("\"") + key + "\" must be an array (found " + it->type_name() + ")");
   }
   return *it;
 }
@@ -152,8 +152,8 @@ CocoDataset parse_coco_gt(const json& doc, const std::string& where) {
       }
       a.category_id = json_integer(field(r, "category_id"), "category_id");
       if (d.category_index(a.category_id) < 0) {
-        throw Error("", "category_id " + std::to_string(a.category_id) +
-                            " is not in \"categories\"");
+        throw Error("",
+                    "category_id " + std::to_string(a.category_id) + " is not in \"categories\"");
       }
       read_bbox(r, a);
       a.area = a.w * a.h;
@@ -203,8 +203,8 @@ std::vector<CocoAnnotation> parse_coco_results(const json& doc, const std::strin
       a.id = static_cast<int64_t>(i) + 1;
       a.image_id = json_integer(field(r, "image_id"), "image_id");
       if (gt.image_index(a.image_id) < 0) {
-        throw Error("", "image_id " + std::to_string(a.image_id) + " is not an image of " +
-                            gt.path);
+        throw Error("",
+                    "image_id " + std::to_string(a.image_id) + " is not an image of " + gt.path);
       }
       a.category_id = json_integer(field(r, "category_id"), "category_id");
       read_bbox(r, a);

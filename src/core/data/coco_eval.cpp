@@ -25,8 +25,7 @@ template <typename Score>
 std::vector<size_t> order_by_score(size_t n, Score score) {
   std::vector<size_t> idx(n);
   std::iota(idx.begin(), idx.end(), 0);
-  std::stable_sort(idx.begin(), idx.end(),
-                   [&](size_t a, size_t b) { return score(a) > score(b); });
+  std::stable_sort(idx.begin(), idx.end(), [&](size_t a, size_t b) { return score(a) > score(b); });
   return idx;
 }
 
@@ -177,9 +176,7 @@ CocoEvaluator::CocoEvaluator(const CocoDataset& gt, const std::vector<CocoAnnota
   }
 }
 
-CocoEvaluator::Accumulated CocoEvaluator::accumulate_all() const {
-  return accumulate(image_ids_);
-}
+CocoEvaluator::Accumulated CocoEvaluator::accumulate_all() const { return accumulate(image_ids_); }
 
 CocoEvaluator::Accumulated CocoEvaluator::accumulate(const std::vector<int64_t>& ids) const {
   // Image positions in id order, as pycocotools' sorted p.imgIds.

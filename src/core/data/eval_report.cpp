@@ -23,8 +23,8 @@ namespace {
 // Breakdown values in a reading order: the blur levels and distance bins by severity, the
 // rest alphabetically.
 int value_rank(const std::string& v) {
-  static const char* const kOrder[] = {"extreme", "severe", "moderate", "mild", "negligible",
-                                       "close",   "medium", "distant"};
+  static const char* const kOrder[] = {"extreme",    "severe", "moderate", "mild",
+                                       "negligible", "close",  "medium",   "distant"};
   for (size_t i = 0; i < sizeof kOrder / sizeof kOrder[0]; ++i) {
     if (v == kOrder[i]) return static_cast<int>(i);
   }
@@ -158,10 +158,18 @@ EvalReport evaluate_report(const CocoDataset& gt, const std::vector<CocoAnnotati
 }
 
 json to_json(const CocoMetrics& m) {
-  return {{"AP", m.AP},           {"AP50", m.AP50},         {"AP75", m.AP75},
-          {"AP_small", m.AP_small}, {"AP_medium", m.AP_medium}, {"AP_large", m.AP_large},
-          {"AR1", m.AR1},         {"AR10", m.AR10},         {"AR100", m.AR100},
-          {"AR50", m.AR50},       {"AR_small", m.AR_small}, {"AR_medium", m.AR_medium},
+  return {{"AP", m.AP},
+          {"AP50", m.AP50},
+          {"AP75", m.AP75},
+          {"AP_small", m.AP_small},
+          {"AP_medium", m.AP_medium},
+          {"AP_large", m.AP_large},
+          {"AR1", m.AR1},
+          {"AR10", m.AR10},
+          {"AR100", m.AR100},
+          {"AR50", m.AR50},
+          {"AR_small", m.AR_small},
+          {"AR_medium", m.AR_medium},
           {"AR_large", m.AR_large}};
 }
 
@@ -259,13 +267,14 @@ json scr_report(const CocoDataset& gt, const ScrOptions& opt) {
   size_t done = 0;
   for (size_t i = 0; i < gt.images.size(); ++i) {
     const CocoImage& im = gt.images[i];
-    const std::string where = gt.path + ": images record " + std::to_string(i) + " (id " +
-                              std::to_string(im.id) + ")";
+    const std::string where =
+        gt.path + ": images record " + std::to_string(i) + " (id " + std::to_string(im.id) + ")";
     const auto bit = boxes.find(im.id);
     std::vector<Acc*> accs = {&overall};
     for (const std::string& attribute : by) {
       auto v = im.record.find(attribute);
-      if (v != im.record.end() && !v->is_null()) accs.push_back(&grouped[attribute][attribute_key(*v)]);
+      if (v != im.record.end() && !v->is_null())
+        accs.push_back(&grouped[attribute][attribute_key(*v)]);
     }
     for (Acc* a : accs) ++a->images;
     if (bit == boxes.end()) continue;
@@ -279,8 +288,8 @@ json scr_report(const CocoDataset& gt, const ScrOptions& opt) {
       }
       if (!opt.feature_root.empty()) {
         const std::filesystem::path p(im.file_name);
-        feature = read_npy_map(join_path(opt.feature_root,
-                                         (p.parent_path() / p.stem()).string() + ".npy"));
+        feature = read_npy_map(
+            join_path(opt.feature_root, (p.parent_path() / p.stem()).string() + ".npy"));
       }
     } catch (const Error& e) {
       throw Error(where, e.what());
@@ -352,8 +361,8 @@ void print_scr_report(std::ostream& out, const json& r) {
   };
   auto row = [&](const std::string& name, const json& a) {
     char head[64];
-    std::snprintf(head, sizeof head, "%-22.22s %7zu %7zu", name.c_str(),
-                  a["images"].get<size_t>(), a["boxes"].get<size_t>());
+    std::snprintf(head, sizeof head, "%-22.22s %7zu %7zu", name.c_str(), a["images"].get<size_t>(),
+                  a["boxes"].get<size_t>());
     out << head << mean(a["blurred"]);
     if (sharp) out << mean(a["sharp"]);
     if (feature) out << mean(a["feature"]);

@@ -111,8 +111,9 @@ void write_file_atomic(const std::string& path, const std::string& bytes) {
   std::error_code ec;
   if (target.has_parent_path()) {
     fs::create_directories(target.parent_path(), ec);
-    if (ec) throw Error(path, "cannot create folder " + target.parent_path().string() + ": " +
-                                  ec.message());
+    if (ec)
+      throw Error(path,
+                  "cannot create folder " + target.parent_path().string() + ": " + ec.message());
   }
   const std::string tmp = path + ".tmp." + std::to_string(::getpid());
   {

@@ -12,9 +12,9 @@ namespace data {
 namespace {
 
 // Distinct colours (BGR) in the order the legend lists them; overall first, in black.
-const cv::Scalar kColours[] = {{0, 0, 0},      {40, 40, 220},  {30, 150, 30},  {220, 110, 20},
-                               {0, 160, 230},  {160, 40, 160}, {120, 120, 0},  {90, 90, 160},
-                               {0, 200, 120},  {200, 0, 120}};
+const cv::Scalar kColours[] = {{0, 0, 0},     {40, 40, 220},  {30, 150, 30}, {220, 110, 20},
+                               {0, 160, 230}, {160, 40, 160}, {120, 120, 0}, {90, 90, 160},
+                               {0, 200, 120}, {200, 0, 120}};
 
 }  // namespace
 
@@ -37,8 +37,8 @@ cv::Mat draw_pr_curves(const std::vector<PrCurve>& curves, const std::string& ti
     std::snprintf(label, sizeof label, "%.1f", v);
     cv::line(img, to_px(v, 0), to_px(v, 1), grid, 1);
     cv::line(img, to_px(0, v), to_px(1, v), grid, 1);
-    cv::line(img, to_px(v, 0), to_px(v, 0) + cv::Point(0, 6), axis, 1);   // x tick
-    cv::line(img, to_px(0, v), to_px(0, v) - cv::Point(6, 0), axis, 1);   // y tick
+    cv::line(img, to_px(v, 0), to_px(v, 0) + cv::Point(0, 6), axis, 1);  // x tick
+    cv::line(img, to_px(0, v), to_px(0, v) - cv::Point(6, 0), axis, 1);  // y tick
     int base = 0;
     const cv::Size ts = cv::getTextSize(label, font, 0.45, 1, &base);
     cv::putText(img, label, to_px(v, 0) + cv::Point(-ts.width / 2, 22), font, 0.45, axis, 1,
@@ -69,8 +69,8 @@ cv::Mat draw_pr_curves(const std::vector<PrCurve>& curves, const std::string& ti
         flush();
         continue;
       }
-      run.push_back(to_px(std::clamp(curve.recall[i], 0.0, 1.0),
-                          std::clamp(curve.precision[i], 0.0, 1.0)));
+      run.push_back(
+          to_px(std::clamp(curve.recall[i], 0.0, 1.0), std::clamp(curve.precision[i], 0.0, 1.0)));
     }
     flush();
   }
@@ -93,8 +93,7 @@ cv::Mat draw_pr_curves(const std::vector<PrCurve>& curves, const std::string& ti
   }
   for (size_t c = 0; c < curves.size(); ++c) {
     const int y = ly + line_h * static_cast<int>(c) + line_h / 2;
-    cv::line(img, cv::Point(lx, y), cv::Point(lx + 30, y), kColours[c % n_colours], 2,
-             cv::LINE_AA);
+    cv::line(img, cv::Point(lx, y), cv::Point(lx + 30, y), kColours[c % n_colours], 2, cv::LINE_AA);
     cv::putText(img, curves[c].label, cv::Point(lx + 40, y + 5), font, 0.5, axis, 1, cv::LINE_AA);
   }
   return img;
