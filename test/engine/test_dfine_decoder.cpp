@@ -84,8 +84,8 @@ TEST_P(DecoderParity, MatchesGoldenTensors) {
   ThreadPool single(1);
   Tensor logits1, boxes1;
   dec.forward(p4, p5, logits1, boxes1, single);
-  EXPECT_TRUE(near_golden(logits, logits1, 1e-6));
-  EXPECT_TRUE(near_golden(boxes, boxes1, 1e-6));
+  EXPECT_TRUE(near_golden(logits, logits1, 1e-5));
+  EXPECT_TRUE(near_golden(boxes, boxes1, 1e-5));
 }
 
 TEST_P(DecoderParity, PostprocessMatchesGoldenAsSet) {

@@ -57,8 +57,8 @@ TEST_P(EncoderParity, MatchesGoldenTensors) {
   ThreadPool single(1);
   Tensor q4, q5;
   enc.forward(c4, c5, q4, q5, single);
-  EXPECT_TRUE(near_golden(p4, q4, 1e-6));
-  EXPECT_TRUE(near_golden(p5, q5, 1e-6));
+  EXPECT_TRUE(near_golden(p4, q4, 1e-5));
+  EXPECT_TRUE(near_golden(p5, q5, 1e-5));
 }
 
 INSTANTIATE_TEST_SUITE_P(Sizes, EncoderParity, ::testing::Values("128x160", "512x640"));

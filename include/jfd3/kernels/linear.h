@@ -2,8 +2,9 @@
 //
 //   y[t, o] = act( b[o] + Σ_i x[t, i] · W[o, i] ),   x [T, in], W [out, in], b [out], y [T, out].
 //
-// linear() runs one single-threaded Eigen GEMM per block of tokens (the pool splits T) and applies
-// bias + activation to the block while it is still in cache. linear_ref is the plain loop of the
+// linear() runs single-threaded Eigen GEMMs per block of tokens (the pool splits T), tiled so that
+// Eigen packs its operands on the stack, and applies bias + activation to the block while it is
+// still in cache. linear_ref is the plain loop of the
 // formula, kept compiled for tests. Neither allocates.
 #pragma once
 

@@ -14,11 +14,19 @@ using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::Ro
 using ConstStrided = Eigen::Map<const RowMatrix, 0, Eigen::OuterStride<>>;
 using Strided = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
 
-// Query rows per task: enough to amortise a GEMM call per head, few enough to balance 2 threads.
+// Query rows per GEMM block: enough to amortise a GEMM call per head, few enough to balance threads
+// and to keep Eigen's packing buffers on the stack.
 constexpr int64_t kRowsPerTask = 16;
 
-// In-place soft-max of one row.
+// In-place soft-max of one row (Eigen's vectorised exp).
 inline void softmax_row(float* s, int64_t n) {
+  Eigen::Map<Eigen::ArrayXf> a(s, n);
+  a = (a - a.maxCoeff()).exp();
+  a *= 1.0f / a.sum();
+}
+
+// The same, scalar, for the reference.
+inline void softmax_row_ref(float* s, int64_t n) {
   float m = s[0];
   for (int64_t j = 1; j < n; ++j) m = std::max(m, s[j]);
   float sum = 0.0f;
@@ -83,7 +91,7 @@ void attention_ref(ConstTensorView x, ConstTensorView pos, const MhaWeights& w, 
         for (int64_t c = h * hd; c < (h + 1) * hd; ++c) acc += q[i * d + c] * k[j * d + c];
         s[j] = acc;
       }
-      softmax_row(s.data(), t);
+      softmax_row_ref(s.data(), t);
       for (int64_t c = h * hd; c < (h + 1) * hd; ++c) {
         float acc = 0.0f;
         for (int64_t j = 0; j < t; ++j) acc += s[j] * v[j * d + c];
@@ -130,18 +138,22 @@ void MultiheadAttention::forward(ConstTensorView x, ConstTensorView pos, TensorV
   linear(qk_in, w_.qk, Act::kNone, qk_.view(), pool);
   linear(x, w_.v, Act::kNone, v_.view(), pool);
 
+  // Blocks of kRowsPerTask query rows; a block's GEMMs pack at most 16·T floats, which stays on
+  // Eigen's stack path (no heap allocation) up to T = 2048.
   const int64_t blocks = (t + kRowsPerTask - 1) / kRowsPerTask;
   pool.parallel_for(blocks, [&](int64_t b0, int64_t b1) {
-    const int64_t r0 = b0 * kRowsPerTask, r1 = std::min(t, b1 * kRowsPerTask), n = r1 - r0;
-    Strided S(scores_.data() + r0 * t, n, t, Eigen::OuterStride<>(t));
-    for (int h = 0; h < w_.heads; ++h) {
-      ConstStrided Q(qk_.data() + r0 * 2 * d + h * hd, n, hd, Eigen::OuterStride<>(2 * d));
-      ConstStrided K(qk_.data() + d + h * hd, t, hd, Eigen::OuterStride<>(2 * d));
-      ConstStrided V(v_.data() + h * hd, t, hd, Eigen::OuterStride<>(d));
-      Strided O(o_.data() + r0 * d + h * hd, n, hd, Eigen::OuterStride<>(d));
-      S.noalias() = Q * K.transpose();
-      for (int64_t i = 0; i < n; ++i) softmax_row(&S(i, 0), t);
-      O.noalias() = S * V;
+    for (int64_t b = b0; b < b1; ++b) {
+      const int64_t r0 = b * kRowsPerTask, n = std::min(t, r0 + kRowsPerTask) - r0;
+      Strided S(scores_.data() + r0 * t, n, t, Eigen::OuterStride<>(t));
+      for (int h = 0; h < w_.heads; ++h) {
+        ConstStrided Q(qk_.data() + r0 * 2 * d + h * hd, n, hd, Eigen::OuterStride<>(2 * d));
+        ConstStrided K(qk_.data() + d + h * hd, t, hd, Eigen::OuterStride<>(2 * d));
+        ConstStrided V(v_.data() + h * hd, t, hd, Eigen::OuterStride<>(d));
+        Strided O(o_.data() + r0 * d + h * hd, n, hd, Eigen::OuterStride<>(d));
+        S.noalias() = Q * K.transpose();
+        for (int64_t i = 0; i < n; ++i) softmax_row(&S(i, 0), t);
+        O.noalias() = S * V;
+      }
     }
   });
   linear(o_.view(), w_.out, Act::kNone, y, pool);

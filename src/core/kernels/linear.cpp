@@ -11,11 +11,29 @@ namespace {
 
 using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using ConstRowMap = Eigen::Map<const RowMatrix>;
-using RowMap = Eigen::Map<RowMatrix>;
+using RowMap = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
+
+// Eigen's GEMM packs at most m·k floats of the left and k·n of the right operand and takes those
+// buffers from the stack up to EIGEN_STACK_ALLOCATION_LIMIT bytes, from the heap above it. Tiles
+// of at most this many floats per operand keep the frame loop free of heap allocations.
+constexpr int64_t kMaxPackedFloats = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float);
 
 // A block of tokens is worth a task of its own above this many multiply-adds; below it the
 // hand-off costs more than the work (the decoder heads have out = 1 or 4).
 constexpr int64_t kMinMacsPerTask = 1 << 16;
+
+// The activation over a contiguous block, with Eigen's vectorised exp for the logistic ones (the
+// scalar expf dominated the decoder's profile); same formulas as activate().
+void activate_block(Act act, float* v, int64_t n) {
+  Eigen::Map<Eigen::ArrayXf> a(v, n);
+  switch (act) {
+    case Act::kNone: return;
+    case Act::kReLU: a = a.max(0.0f); return;
+    case Act::kSiLU: a = a * (1.0f + (-a).exp()).inverse(); return;
+    case Act::kSigmoid: a = (1.0f + (-a).exp()).inverse(); return;
+    case Act::kGELU: activate_inplace(act, v, n); return;
+  }
+}
 
 void check(ConstTensorView x, const LinearWeights& w, ConstTensorView y, const char* where) {
   if (x.rank() != 2 || y.rank() != 2 || x.dim(1) != w.in_features() ||
@@ -83,17 +101,22 @@ void linear(ConstTensorView x, const LinearWeights& w, Act act, TensorView y, Th
   const int64_t tokens = x.dim(0), in = w.in_features(), out = w.out_features();
   const float* bias = w.bias.data();
   const int64_t grain = std::max<int64_t>(1, kMinMacsPerTask / std::max<int64_t>(1, in * out));
+  const int64_t tile = std::max<int64_t>(1, kMaxPackedFloats / in);  // rows of x and of W
   pool.parallel_for(tokens, [&](int64_t begin, int64_t end) {
     const int64_t n = end - begin;
-    ConstRowMap X(x.data() + begin * in, n, in);
-    ConstRowMap W(w.weight.data(), out, in);
-    RowMap Y(y.data() + begin * out, n, out);
-    Y.noalias() = X * W.transpose();
-    for (int64_t t = 0; t < n; ++t) {
-      float* row = y.data() + (begin + t) * out;
-      for (int64_t o = 0; o < out; ++o) row[o] += bias[o];
-      activate_inplace(act, row, out);
+    for (int64_t r = 0; r < n; r += tile) {
+      const int64_t rows = std::min(tile, n - r);
+      ConstRowMap X(x.data() + (begin + r) * in, rows, in);
+      for (int64_t o = 0; o < out; o += tile) {
+        const int64_t cols = std::min(tile, out - o);
+        ConstRowMap W(w.weight.data() + o * in, cols, in);
+        RowMap Y(y.data() + (begin + r) * out + o, rows, cols, Eigen::OuterStride<>(out));
+        // Start from the bias and accumulate: Eigen would otherwise zero Y before a GEMM anyway.
+        for (int64_t t = 0; t < rows; ++t) std::memcpy(&Y(t, 0), bias + o, sizeof(float) * cols);
+        Y.noalias() += X * W.transpose();
+      }
     }
+    activate_block(act, y.data() + begin * out, n * out);
   }, grain);
 }
 

@@ -21,6 +21,7 @@
 //   otherwise r = box, t_prev = t, corners_prev = corners.
 #include "jfd3/modules/dfine_decoder.h"
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -104,18 +105,6 @@ inline float logit_eps(float x) {
   return std::log(std::max(x, kLogitEps) / std::max(1.0f - x, kLogitEps));
 }
 
-// In-place soft-max over n values.
-inline void softmax(float* v, int64_t n) {
-  float m = v[0];
-  for (int64_t j = 1; j < n; ++j) m = std::max(m, v[j]);
-  float sum = 0.0f;
-  for (int64_t j = 0; j < n; ++j) {
-    v[j] = std::exp(v[j] - m);
-    sum += v[j];
-  }
-  for (int64_t j = 0; j < n; ++j) v[j] /= sum;
-}
-
 // trace_put that builds the name's std::string only when tracing (the frame loop allocates nothing).
 inline void put(Trace* trace, const char* name, ConstTensorView v) {
   if (trace != nullptr) trace_put(trace, name, v);
@@ -175,22 +164,32 @@ struct DfineDecoder::Impl {
   mutable Tensor t_prev;      // [Q, 128]
   mutable Tensor corners;     // [Q, 132]
   mutable Tensor corners_prev;  // [Q, 132]
+  mutable Tensor probs;       // [Q, 132] per-edge soft-max of corners
   mutable Tensor lqe_in;      // [Q, 20]
   mutable Tensor lqe_out;     // [Q, 1]
 
+  void corner_probabilities() const;
   void decode_boxes(TensorView box) const;
   void quality(ThreadPool& pool) const;
 };
 
-// distance2bbox(r_init, Σ_n softmax(corners)·W(n), c) (spec §2.6.3 steps 4-5), PyTorch's order.
+// p_e = softmax(corners[33e : 33e + 33]) for every query and edge (spec §2.6.3 step 4), into probs.
+void DfineDecoder::Impl::corner_probabilities() const {
+  for (int64_t seg = 0; seg < queries * 4; ++seg) {
+    const Eigen::Map<const Eigen::ArrayXf> c(corners.data() + seg * kBins, kBins);
+    Eigen::Map<Eigen::ArrayXf> p(probs.data() + seg * kBins, kBins);
+    p = (c - c.maxCoeff()).exp();
+    p *= 1.0f / p.sum();
+  }
+}
+
+// distance2bbox(r_init, Σ_n p_e[n]·W(n), c) (spec §2.6.3 steps 4-5), in PyTorch's order.
 void DfineDecoder::Impl::decode_boxes(TensorView box) const {
   const float c = reg_scale;
   for (int64_t q = 0; q < queries; ++q) {
     float d[4];
     for (int e = 0; e < 4; ++e) {
-      float p[kBins];
-      std::memcpy(p, corners.data() + q * kCorners + e * kBins, sizeof(p));
-      softmax(p, kBins);
+      const float* p = probs.data() + q * kCorners + e * kBins;
       float acc = 0.0f;
       for (int64_t n = 0; n < kBins; ++n) acc += p[n] * project[n];
       d[e] = acc;
@@ -213,8 +212,7 @@ void DfineDecoder::Impl::quality(ThreadPool& pool) const {
   for (int64_t q = 0; q < queries; ++q) {
     for (int e = 0; e < 4; ++e) {
       float p[kBins];
-      std::memcpy(p, corners.data() + q * kCorners + e * kBins, sizeof(p));
-      softmax(p, kBins);
+      std::memcpy(p, probs.data() + q * kCorners + e * kBins, sizeof(p));
       std::partial_sort(p, p + kLqeTopK, p + kBins, [](float a, float b) { return a > b; });
       float* s = lqe_in.data() + q * kLqeIn + e * (kLqeTopK + 1);
       float sum = 0.0f;
@@ -358,6 +356,7 @@ void DfineDecoder::prepare(int64_t h4, int64_t w4, int64_t h5, int64_t w5) {
   m.ffn.reshape(Shape{q, kFeedforward});
   m.corners.reshape(Shape{q, kCorners});
   m.corners_prev.reshape(Shape{q, kCorners});
+  m.probs.reshape(Shape{q, kCorners});
   m.lqe_in.reshape(Shape{q, kLqeIn});
   m.lqe_out.reshape(Shape{q, 1});
   m.enc_bbox_head.prepare(q);
@@ -470,6 +469,7 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
       for (int64_t k = 0; k < q_count * kCorners; ++k) m.corners[k] += m.corners_prev[k];
     }
     const bool last = i == kLayers - 1;
+    m.corner_probabilities();
     m.decode_boxes(last ? boxes.view() : m.ref.view());
     if (trace != nullptr) {
       trace_put(trace, "dec.layer" + std::to_string(i) + ".corners", m.corners);
