@@ -35,7 +35,7 @@ TEST(MultiheadAttention, MatchesReferenceOverSweptShapes) {
     int64_t tokens, d;
     int heads;
   };
-  const Case cases[] = {{1, 16, 2},  {5, 16, 1},   {17, 32, 4},  {33, 128, 8},
+  const Case cases[] = {{1, 16, 2},   {5, 16, 1},   {17, 32, 4},  {33, 128, 8},
                         {20, 128, 8}, {100, 64, 8}, {300, 128, 8}};
   std::mt19937 rng(7767517);
   for (const Case& c : cases) {
@@ -119,7 +119,8 @@ TEST(MultiheadAttention, LoadFoldsTheScaleLikeTorch) {
     for (int64_t r = 0; r < d; ++r) {
       double e = out_b[r];
       for (int64_t c = 0; c < d; ++c) e += o[i * d + c] * out_w[r * d + c];
-      ASSERT_NEAR(y[i * d + r], e, 1e-4 * std::max(1.0, std::fabs(e))) << "token " << i << " ch " << r;
+      ASSERT_NEAR(y[i * d + r], e, 1e-4 * std::max(1.0, std::fabs(e)))
+          << "token " << i << " ch " << r;
     }
   }
 }

@@ -30,7 +30,7 @@ TEST(DeformAttn, MatchesReferenceOverSweptShapes) {
     int points[3];
   };
   const Case cases[] = {
-      {8, 16, 13, 2, {8, 4, 0}, {10, 5, 0}, {6, 6, 0}},     // the decoder, 128x160
+      {8, 16, 13, 2, {8, 4, 0}, {10, 5, 0}, {6, 6, 0}},      // the decoder, 128x160
       {8, 16, 300, 2, {32, 16, 0}, {40, 20, 0}, {6, 6, 0}},  // the decoder, 512x640
       {1, 4, 7, 1, {1, 0, 0}, {1, 0, 0}, {3, 0, 0}},         // a single pixel
       {2, 3, 9, 3, {5, 3, 1}, {7, 2, 4}, {1, 4, 2}},         // odd everything

@@ -5,6 +5,7 @@
 // 1e-4, box within 1e-3 px).
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -14,6 +15,51 @@
 #include "jfd3/error.h"
 #include "jfd3/modules/dfine_decoder.h"
 #include "parity.h"
+
+// Heap allocations counted in a window, to check that a prepared forward() allocates nothing.
+// glibc only: malloc/calloc/realloc are interposed and forwarded to glibc's own entry points, so
+// Eigen's internal buffers (which bypass operator new) are counted too.
+#if defined(__GLIBC__)
+extern "C" void* __libc_malloc(size_t);
+extern "C" void* __libc_calloc(size_t, size_t);
+extern "C" void* __libc_realloc(void*, size_t);
+namespace {
+std::atomic<bool> g_counting{false};
+std::atomic<long> g_allocations{0};
+}  // namespace
+extern "C" void* malloc(size_t n) {
+  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
+  return __libc_malloc(n);
+}
+extern "C" void* calloc(size_t n, size_t s) {
+  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
+  return __libc_calloc(n, s);
+}
+extern "C" void* realloc(void* p, size_t n) {
+  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
+  return __libc_realloc(p, n);
+}
+#define JFD3_COUNT_ALLOCATIONS 1
+#endif
+
+namespace {
+
+// Heap allocations made by fn() (-1 where they cannot be counted).
+template <typename Fn>
+long allocations_during(Fn&& fn) {
+#if defined(JFD3_COUNT_ALLOCATIONS)
+  g_allocations = 0;
+  g_counting = true;
+  fn();
+  g_counting = false;
+  return g_allocations.load();
+#else
+  fn();
+  return -1;
+#endif
+}
+
+}  // namespace
 
 namespace {
 
@@ -123,8 +169,9 @@ TEST_P(DecoderParity, PostprocessMatchesGoldenAsSet) {
                         << ") has no match";
     used[match] = true;
   }
-  std::printf("[parity] %s post (as a set of %lld): max |score diff| %.3g, max |box diff| %.3g px\n",
-              size.c_str(), static_cast<long long>(k), worst_score, worst_box);
+  std::printf(
+      "[parity] %s post (as a set of %lld): max |score diff| %.3g, max |box diff| %.3g px\n",
+      size.c_str(), static_cast<long long>(k), worst_score, worst_box);
   // The traced tensors are the same detections in rank order.
   EXPECT_EQ(trace.at("post.scores").shape(), scores.shape());
   EXPECT_EQ(trace.at("post.boxes").shape(), gboxes.shape());
@@ -136,7 +183,7 @@ INSTANTIATE_TEST_SUITE_P(Sizes, DecoderParity, ::testing::Values("128x160", "512
 TEST(Postprocess, RanksFlatScoresAndDecodesBoxes) {
   // Q = 3, C = 2: flat scores σ(l) ranked over all 6; ties by the lower flat index.
   const Tensor logits(Shape{3, 2}, {0.0f, 2.0f, -1.0f, 2.0f, 5.0f, -3.0f});
-  const Tensor boxes(Shape{3, 4}, {0.5f, 0.5f, 0.2f, 0.4f,  //
+  const Tensor boxes(Shape{3, 4}, {0.5f, 0.5f, 0.2f, 0.4f,    //
                                    0.25f, 0.75f, 0.5f, 0.5f,  //
                                    0.1f, 0.2f, 0.1f, 0.2f});
   std::vector<RawDetection> out;
@@ -167,6 +214,27 @@ TEST(DfineDecoder, RejectsWrongInput) {
   ThreadPool pool(1);
   Tensor p4(Shape{128, 8, 10}), p5(Shape{128, 4, 4}), logits, boxes;
   EXPECT_THROW(dec.forward(p4, p5, logits, boxes, pool), jfd3::Error);
+}
+
+// Once prepared (and after one frame has sized `out`), decoder and post-processor allocate nothing,
+// on one thread and on two.
+TEST(DfineDecoder, ForwardDoesNotAllocate) {
+  DfineDecoder dec = load_decoder();
+  const Tensor p4 = golden("512x640", "enc.P4"), p5 = golden("512x640", "enc.P5");
+  dec.prepare(p4.dim(1), p4.dim(2), p5.dim(1), p5.dim(2));
+  for (int threads : {1, 2}) {
+    ThreadPool pool(threads);
+    Tensor logits, boxes;
+    std::vector<RawDetection> out;
+    dec.forward(p4, p5, logits, boxes, pool);
+    postprocess(logits, boxes, 640.0f, 512.0f, 300, out);
+    const long in_decoder = allocations_during([&] { dec.forward(p4, p5, logits, boxes, pool); });
+    const long in_post =
+        allocations_during([&] { postprocess(logits, boxes, 640.0f, 512.0f, 300, out); });
+    if (in_decoder < 0) GTEST_SKIP() << "allocations are only counted with glibc";
+    EXPECT_EQ(in_decoder, 0) << threads << " thread(s)";
+    EXPECT_EQ(in_post, 0) << threads << " thread(s)";
+  }
 }
 
 TEST(DfineDecoder, Timing512x640) {

@@ -4,6 +4,7 @@
 // reuse is clean) and the thread count does not change the result beyond rounding.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -11,6 +12,51 @@
 #include "jfd3/error.h"
 #include "jfd3/modules/hybrid_encoder.h"
 #include "parity.h"
+
+// Heap allocations counted in a window, to check that a prepared forward() allocates nothing.
+// glibc only: malloc/calloc/realloc are interposed and forwarded to glibc's own entry points, so
+// Eigen's internal buffers (which bypass operator new) are counted too.
+#if defined(__GLIBC__)
+extern "C" void* __libc_malloc(size_t);
+extern "C" void* __libc_calloc(size_t, size_t);
+extern "C" void* __libc_realloc(void*, size_t);
+namespace {
+std::atomic<bool> g_counting{false};
+std::atomic<long> g_allocations{0};
+}  // namespace
+extern "C" void* malloc(size_t n) {
+  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
+  return __libc_malloc(n);
+}
+extern "C" void* calloc(size_t n, size_t s) {
+  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
+  return __libc_calloc(n, s);
+}
+extern "C" void* realloc(void* p, size_t n) {
+  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
+  return __libc_realloc(p, n);
+}
+#define JFD3_COUNT_ALLOCATIONS 1
+#endif
+
+namespace {
+
+// Heap allocations made by fn() (-1 where they cannot be counted).
+template <typename Fn>
+long allocations_during(Fn&& fn) {
+#if defined(JFD3_COUNT_ALLOCATIONS)
+  g_allocations = 0;
+  g_counting = true;
+  fn();
+  g_counting = false;
+  return g_allocations.load();
+#else
+  fn();
+  return -1;
+#endif
+}
+
+}  // namespace
 
 namespace {
 
@@ -71,6 +117,22 @@ TEST(HybridEncoder, RejectsWrongInput) {
   ThreadPool pool(1);
   Tensor c4(Shape{512, 8, 10}), c5(Shape{1024, 4, 6}), p4, p5;
   EXPECT_THROW(enc.forward(c4, c5, p4, p5, pool), jfd3::Error);
+}
+
+// Heap allocations of a prepared forward(). The encoder's own code allocates nothing; the count
+// printed here is what Conv2d's Eigen GEMMs take from the heap (Eigen puts GEMM packing buffers
+// above EIGEN_STACK_ALLOCATION_LIMIT on the heap; see the linear kernel for the tiling that avoids
+// it). Reported, not asserted, until Conv2d tiles its GEMMs the same way.
+TEST(HybridEncoder, ForwardAllocations) {
+  HybridEncoder enc;
+  enc.load(Weights(reference_weights(), "encoder."));
+  const Tensor c4 = golden("512x640", "backbone.C4"), c5 = golden("512x640", "backbone.C5");
+  enc.prepare(c4.dim(1), c4.dim(2), c5.dim(1), c5.dim(2));
+  ThreadPool pool(1);
+  Tensor p4, p5;
+  enc.forward(c4, c5, p4, p5, pool);
+  const long n = allocations_during([&] { enc.forward(c4, c5, p4, p5, pool); });
+  std::printf("[alloc] encoder forward at 512x640, 1 thread: %ld heap allocations\n", n);
 }
 
 // Single-frame time at 512x640 with 1 and 2 threads (min of several runs), for the record.

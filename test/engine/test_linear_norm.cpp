@@ -35,8 +35,8 @@ TEST(Linear, MatchesReferenceOverSweptShapes) {
     Act act;
   };
   const Case cases[] = {
-      {1, 1, 1, Act::kNone},       {7, 4, 256, Act::kSiLU},   {300, 128, 4, Act::kNone},
-      {33, 20, 64, Act::kReLU},    {64, 64, 1, Act::kNone},   {301, 128, 288, Act::kNone},
+      {1, 1, 1, Act::kNone},         {7, 4, 256, Act::kSiLU},     {300, 128, 4, Act::kNone},
+      {33, 20, 64, Act::kReLU},      {64, 64, 1, Act::kNone},     {301, 128, 288, Act::kNone},
       {17, 256, 256, Act::kSigmoid}, {129, 128, 512, Act::kGELU}, {5, 512, 128, Act::kNone},
       {1600, 128, 1, Act::kNone},
   };
@@ -52,8 +52,8 @@ TEST(Linear, MatchesReferenceOverSweptShapes) {
       linear(x, w, c.act, y, pool);
       for (int64_t i = 0; i < y.numel(); ++i) {
         ASSERT_NEAR(y[i], ref[i], 1e-5f * std::max(1.0f, std::abs(ref[i])))
-            << "tokens=" << c.tokens << " in=" << c.in << " out=" << c.out
-            << " act=" << int(c.act) << " threads=" << threads << " at " << i;
+            << "tokens=" << c.tokens << " in=" << c.in << " out=" << c.out << " act=" << int(c.act)
+            << " threads=" << threads << " at " << i;
       }
     }
   }

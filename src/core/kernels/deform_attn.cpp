@@ -29,8 +29,8 @@ void check(ConstTensorView memory, ConstTensorView ref, ConstTensorView sampling
     throw Error(where, "memory " + memory.shape().str() + ", ref " + ref.shape().str() +
                            ", sampling " + sampling.shape().str() + ", out " + out.shape().str() +
                            " do not fit " + std::to_string(p.heads) + " heads × " +
-                           std::to_string(total) + " points over " +
-                           std::to_string(p.num_levels) + " levels");
+                           std::to_string(total) + " points over " + std::to_string(p.num_levels) +
+                           " levels");
   }
 }
 
@@ -64,7 +64,7 @@ void sample_query(const float* memory, int64_t d, const float* r, const float* s
                   const DeformAttnParams& p, float* out) {
   const int total = p.total_points();
   const int64_t hd = d / p.heads;
-  const float* offsets = s;                               // [heads, P, 2]
+  const float* offsets = s;                                // [heads, P, 2]
   const float* logits = s + int64_t(p.heads) * total * 2;  // [heads, P]
   float alpha[DeformAttnParams::kMaxPoints];
   for (int h = 0; h < p.heads; ++h) {
@@ -139,7 +139,8 @@ void deform_attn_ref(ConstTensorView memory, ConstTensorView ref, ConstTensorVie
           for (int64_t yy = y0; yy <= y0 + 1; ++yy) {
             for (int64_t xx = x0; xx <= x0 + 1; ++xx) {
               if (yy < 0 || yy >= lv.h || xx < 0 || xx >= lv.w) continue;
-              const float wgt = (1.0f - std::fabs(px - float(xx))) * (1.0f - std::fabs(py - float(yy)));
+              const float wgt =
+                  (1.0f - std::fabs(px - float(xx))) * (1.0f - std::fabs(py - float(yy)));
               const float* v = memory.row(lv.start + yy * lv.w + xx) + h * hd;
               for (int64_t c = 0; c < hd; ++c) out[q * d + h * hd + c] += alpha * wgt * v[c];
             }
@@ -154,11 +155,14 @@ void deform_attn(ConstTensorView memory, ConstTensorView ref, ConstTensorView sa
                  const DeformAttnParams& p, TensorView out, ThreadPool& pool) {
   check(memory, ref, sampling, p, out, "deform_attn");
   const int64_t d = memory.dim(1);
-  pool.parallel_for(ref.dim(0), [&](int64_t begin, int64_t end) {
-    for (int64_t q = begin; q < end; ++q) {
-      sample_query(memory.data(), d, ref.row(q), sampling.row(q), p, out.row(q));
-    }
-  }, 8);
+  pool.parallel_for(
+      ref.dim(0),
+      [&](int64_t begin, int64_t end) {
+        for (int64_t q = begin; q < end; ++q) {
+          sample_query(memory.data(), d, ref.row(q), sampling.row(q), p, out.row(q));
+        }
+      },
+      8);
 }
 
 }  // namespace jfd3

@@ -27,18 +27,26 @@ constexpr int64_t kMinMacsPerTask = 1 << 16;
 void activate_block(Act act, float* v, int64_t n) {
   Eigen::Map<Eigen::ArrayXf> a(v, n);
   switch (act) {
-    case Act::kNone: return;
-    case Act::kReLU: a = a.max(0.0f); return;
-    case Act::kSiLU: a = a * (1.0f + (-a).exp()).inverse(); return;
-    case Act::kSigmoid: a = (1.0f + (-a).exp()).inverse(); return;
-    case Act::kGELU: activate_inplace(act, v, n); return;
+    case Act::kNone:
+      return;
+    case Act::kReLU:
+      a = a.max(0.0f);
+      return;
+    case Act::kSiLU:
+      a = a * (1.0f + (-a).exp()).inverse();
+      return;
+    case Act::kSigmoid:
+      a = (1.0f + (-a).exp()).inverse();
+      return;
+    case Act::kGELU:
+      activate_inplace(act, v, n);
+      return;
   }
 }
 
 void check(ConstTensorView x, const LinearWeights& w, ConstTensorView y, const char* where) {
   if (x.rank() != 2 || y.rank() != 2 || x.dim(1) != w.in_features() ||
-      y.dim(1) != w.out_features() || x.dim(0) != y.dim(0) ||
-      w.bias.numel() != w.out_features()) {
+      y.dim(1) != w.out_features() || x.dim(0) != y.dim(0) || w.bias.numel() != w.out_features()) {
     throw Error(where, "x " + x.shape().str() + ", y " + y.shape().str() + " do not fit weight " +
                            w.weight.shape().str());
   }
@@ -102,22 +110,27 @@ void linear(ConstTensorView x, const LinearWeights& w, Act act, TensorView y, Th
   const float* bias = w.bias.data();
   const int64_t grain = std::max<int64_t>(1, kMinMacsPerTask / std::max<int64_t>(1, in * out));
   const int64_t tile = std::max<int64_t>(1, kMaxPackedFloats / in);  // rows of x and of W
-  pool.parallel_for(tokens, [&](int64_t begin, int64_t end) {
-    const int64_t n = end - begin;
-    for (int64_t r = 0; r < n; r += tile) {
-      const int64_t rows = std::min(tile, n - r);
-      ConstRowMap X(x.data() + (begin + r) * in, rows, in);
-      for (int64_t o = 0; o < out; o += tile) {
-        const int64_t cols = std::min(tile, out - o);
-        ConstRowMap W(w.weight.data() + o * in, cols, in);
-        RowMap Y(y.data() + (begin + r) * out + o, rows, cols, Eigen::OuterStride<>(out));
-        // Start from the bias and accumulate: Eigen would otherwise zero Y before a GEMM anyway.
-        for (int64_t t = 0; t < rows; ++t) std::memcpy(&Y(t, 0), bias + o, sizeof(float) * cols);
-        Y.noalias() += X * W.transpose();
-      }
-    }
-    activate_block(act, y.data() + begin * out, n * out);
-  }, grain);
+  pool.parallel_for(
+      tokens,
+      [&](int64_t begin, int64_t end) {
+        const int64_t n = end - begin;
+        for (int64_t r = 0; r < n; r += tile) {
+          const int64_t rows = std::min(tile, n - r);
+          ConstRowMap X(x.data() + (begin + r) * in, rows, in);
+          for (int64_t o = 0; o < out; o += tile) {
+            const int64_t cols = std::min(tile, out - o);
+            ConstRowMap W(w.weight.data() + o * in, cols, in);
+            RowMap Y(y.data() + (begin + r) * out + o, rows, cols, Eigen::OuterStride<>(out));
+            // Start from the bias and accumulate: Eigen would otherwise zero Y before a GEMM
+            // anyway.
+            for (int64_t t = 0; t < rows; ++t)
+              std::memcpy(&Y(t, 0), bias + o, sizeof(float) * cols);
+            Y.noalias() += X * W.transpose();
+          }
+        }
+        activate_block(act, y.data() + begin * out, n * out);
+      },
+      grain);
 }
 
 }  // namespace jfd3

@@ -73,9 +73,9 @@ void layer_norm_ref(ConstTensorView x, ConstTensorView residual, const LayerNorm
     for (int64_t i = 0; i < d; ++i) var += (v[i] - mean) * (v[i] - mean);
     var /= double(d);
     for (int64_t i = 0; i < d; ++i) {
-      y[t * d + i] = float((v[i] - mean) / std::sqrt(var + double(kLayerNormEps)) *
-                               double(w.weight[i]) +
-                           double(w.bias[i]));
+      y[t * d + i] =
+          float((v[i] - mean) / std::sqrt(var + double(kLayerNormEps)) * double(w.weight[i]) +
+                double(w.bias[i]));
     }
   }
 }
@@ -85,12 +85,15 @@ void layer_norm(ConstTensorView x, ConstTensorView residual, const LayerNormWeig
   check(x, residual, w, y, "layer_norm");
   const int64_t d = x.dim(1);
   const float* r = residual.data();
-  pool.parallel_for(x.dim(0), [&](int64_t begin, int64_t end) {
-    for (int64_t t = begin; t < end; ++t) {
-      norm_row(x.data() + t * d, r ? r + t * d : nullptr, w.weight.data(), w.bias.data(), d,
-               clamp, y.data() + t * d);
-    }
-  }, 64);
+  pool.parallel_for(
+      x.dim(0),
+      [&](int64_t begin, int64_t end) {
+        for (int64_t t = begin; t < end; ++t) {
+          norm_row(x.data() + t * d, r ? r + t * d : nullptr, w.weight.data(), w.bias.data(), d,
+                   clamp, y.data() + t * d);
+        }
+      },
+      64);
 }
 
 }  // namespace jfd3

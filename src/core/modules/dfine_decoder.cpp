@@ -13,12 +13,12 @@
 //   t = norm1(t + MHA(t + qpos, t + qpos, t))
 //   ca = deform_attn(M, r, [sampling_offsets ‖ attention_weights](t + qpos))
 //   γ = σ(gate([t, ca])); t = gateway.norm(γ₁ ⊙ t + γ₂ ⊙ ca)
-//   t = norm3(clamp(t + linear2(act(linear1(t))), ±65504))                          "dec.layer{i}.t"
-//   i = 0: r_init = σ(pre_bbox_head(t) + logit_eps(r⁰))                              "dec.r_init"
-//   corners = dec_bbox_head.i(t + t_prev) + corners_prev           [Q, 132]  "dec.layer{i}.corners"
-//   d_e = Σ_n softmax(corners[33e : 33e + 33])_n · W(n); box = distance2bbox(r_init, d)  ".box"
-//   i = 2: logits = dec_score_head.2(t) + LQE(corners)             [Q, C]    "dec.logits"
-//   otherwise r = box, t_prev = t, corners_prev = corners.
+//   t = norm3(clamp(t + linear2(act(linear1(t))), ±65504)) "dec.layer{i}.t" i = 0: r_init =
+//   σ(pre_bbox_head(t) + logit_eps(r⁰))                              "dec.r_init" corners =
+//   dec_bbox_head.i(t + t_prev) + corners_prev           [Q, 132]  "dec.layer{i}.corners" d_e = Σ_n
+//   softmax(corners[33e : 33e + 33])_n · W(n); box = distance2bbox(r_init, d)  ".box" i = 2: logits
+//   = dec_score_head.2(t) + LQE(corners)             [Q, C]    "dec.logits" otherwise r = box,
+//   t_prev = t, corners_prev = corners.
 #include "jfd3/modules/dfine_decoder.h"
 
 #include <Eigen/Core>
@@ -64,8 +64,8 @@ struct Mlp {
   Act act = Act::kSiLU;
   mutable Tensor hidden[2];  // [rows, hidden]
 
-  void load(const Weights& w, const std::string& name, int64_t in, int64_t hid, int64_t out,
-            int n, Act a) {
+  void load(const Weights& w, const std::string& name, int64_t in, int64_t hid, int64_t out, int n,
+            Act a) {
     num_layers = n;
     act = a;
     for (int i = 0; i < n; ++i) {
@@ -105,7 +105,7 @@ inline float logit_eps(float x) {
   return std::log(std::max(x, kLogitEps) / std::max(1.0f - x, kLogitEps));
 }
 
-// trace_put that builds the name's std::string only when tracing (the frame loop allocates nothing).
+// trace_put that builds the name's std::string only when tracing: the frame loop allocates nothing.
 inline void put(Trace* trace, const char* name, ConstTensorView v) {
   if (trace != nullptr) trace_put(trace, name, v);
 }
@@ -139,34 +139,34 @@ struct DfineDecoder::Impl {
   // Per size.
   int64_t h4 = 0, w4 = 0, h5 = 0, w5 = 0, tokens = 0, queries = 0;
   DeformAttnParams deform;
-  Tensor anchor_logit;            // [T, 4], +inf where invalid
-  std::vector<uint8_t> valid;     // [T]
+  Tensor anchor_logit;         // [T, 4], +inf where invalid
+  std::vector<uint8_t> valid;  // [T]
   bool all_valid = true;
   mutable std::vector<int64_t> idx;           // [Q]
   mutable std::vector<int64_t> topk_scratch;  // [T]
-  mutable Tensor memory;      // [T, 128]
-  mutable Tensor enc_out;     // [T, 128]
-  mutable Tensor enc_logits;  // [T, C]
-  mutable Tensor enc_best;    // [T] max over classes
-  mutable Tensor idx_float;   // [Q] (trace only)
-  mutable Tensor t;           // [Q, 128] target
-  mutable Tensor ref;         // [Q, 4] r
-  mutable Tensor ref_logit;   // [Q, 4]
-  mutable Tensor r_init;      // [Q, 4]
-  mutable Tensor qpos;        // [Q, 128]
-  mutable Tensor z;           // [Q, 128] t + qpos, later t + t_prev
-  mutable Tensor attn;        // [Q, 128] self-attention, later the cross-attention output
-  mutable Tensor samp;        // [Q, 288]
-  mutable Tensor tc;          // [Q, 256] [t, ca]
-  mutable Tensor gamma;       // [Q, 256]
-  mutable Tensor ffn;         // [Q, 512]
-  mutable Tensor f;           // [Q, 128]
-  mutable Tensor t_prev;      // [Q, 128]
-  mutable Tensor corners;     // [Q, 132]
+  mutable Tensor memory;                      // [T, 128]
+  mutable Tensor enc_out;                     // [T, 128]
+  mutable Tensor enc_logits;                  // [T, C]
+  mutable Tensor enc_best;                    // [T] max over classes
+  mutable Tensor idx_float;                   // [Q] (trace only)
+  mutable Tensor t;                           // [Q, 128] target
+  mutable Tensor ref;                         // [Q, 4] r
+  mutable Tensor ref_logit;                   // [Q, 4]
+  mutable Tensor r_init;                      // [Q, 4]
+  mutable Tensor qpos;                        // [Q, 128]
+  mutable Tensor z;                           // [Q, 128] t + qpos, later t + t_prev
+  mutable Tensor attn;          // [Q, 128] self-attention, later the cross-attention output
+  mutable Tensor samp;          // [Q, 288]
+  mutable Tensor tc;            // [Q, 256] [t, ca]
+  mutable Tensor gamma;         // [Q, 256]
+  mutable Tensor ffn;           // [Q, 512]
+  mutable Tensor f;             // [Q, 128]
+  mutable Tensor t_prev;        // [Q, 128]
+  mutable Tensor corners;       // [Q, 132]
   mutable Tensor corners_prev;  // [Q, 132]
-  mutable Tensor probs;       // [Q, 132] per-edge soft-max of corners
-  mutable Tensor lqe_in;      // [Q, 20]
-  mutable Tensor lqe_out;     // [Q, 1]
+  mutable Tensor probs;         // [Q, 132] per-edge soft-max of corners
+  mutable Tensor lqe_in;        // [Q, 20]
+  mutable Tensor lqe_out;       // [Q, 1]
 
   void corner_probabilities() const;
   void decode_boxes(TensorView box) const;
@@ -251,7 +251,8 @@ void DfineDecoder::load(const Weights& w, Act activation) {
   const float step = std::pow(a1 + 1.0f, float(2.0 / double(kRegMax - 2)));
   const int64_t half = kRegMax / 2;
   m.project[0] = -a2;
-  for (int64_t i = half - 1, k = 1; i >= 1; --i, ++k) m.project[k] = -std::pow(step, float(i)) + 1.0f;
+  for (int64_t i = half - 1, k = 1; i >= 1; --i, ++k)
+    m.project[k] = -std::pow(step, float(i)) + 1.0f;
   m.project[half] = 0.0f;
   for (int64_t i = 1; i < half; ++i) m.project[half + i] = std::pow(step, float(i)) - 1.0f;
   m.project[kRegMax] = a2;
@@ -263,8 +264,8 @@ void DfineDecoder::load(const Weights& w, Act activation) {
   m.query_pos_head.load(w, "query_pos_head", 4, 2 * kHidden, kHidden, 2, activation);
   m.pre_bbox_head.load(w, "pre_bbox_head", kHidden, kHidden, 4, 3, activation);
   for (int i = 0; i < kLayers; ++i) {
-    m.dec_bbox_head[i].load(w, "dec_bbox_head." + std::to_string(i), kHidden, kHidden, kCorners,
-                            3, activation);
+    m.dec_bbox_head[i].load(w, "dec_bbox_head." + std::to_string(i), kHidden, kHidden, kCorners, 3,
+                            activation);
   }
   m.score_head = load_linear(w, "dec_score_head.2", kHidden, c);
   m.lqe.load(w, "decoder.lqe_layers.2.reg_conf", kLqeIn, kLqeHidden, 1, 2, activation);
@@ -302,8 +303,8 @@ void DfineDecoder::prepare(int64_t h4, int64_t w4, int64_t h5, int64_t w5) {
   Impl& m = *impl_;
   if (m.num_classes == 0) throw Error("decoder", "prepare() before load()");
   if (h4 <= 0 || w4 <= 0 || h5 <= 0 || w5 <= 0) {
-    throw Error("decoder", "empty level " + std::to_string(h4) + "x" + std::to_string(w4) +
-                               " / " + std::to_string(h5) + "x" + std::to_string(w5));
+    throw Error("decoder", "empty level " + std::to_string(h4) + "x" + std::to_string(w4) + " / " +
+                               std::to_string(h5) + "x" + std::to_string(w5));
   }
   m.h4 = h4, m.w4 = w4, m.h5 = h5, m.w5 = w5;
   const int64_t n4 = h4 * w4, n5 = h5 * w5, t = n4 + n5;
@@ -379,19 +380,20 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
   const int64_t n4 = m.h4 * m.w4, n5 = m.h5 * m.w5;
 
   // --- Query selection (§2.6.1) ---
-  map_to_tokens(p4.data(), kHidden, n4, m.memory.data());                   // [n4, 128]
-  map_to_tokens(p5.data(), kHidden, n5, m.memory.data() + n4 * kHidden);    // [n5, 128]
+  map_to_tokens(p4.data(), kHidden, n4, m.memory.data());                 // [n4, 128]
+  map_to_tokens(p5.data(), kHidden, n5, m.memory.data() + n4 * kHidden);  // [n5, 128]
   put(trace, "dec.memory", m.memory);
-  linear(m.memory, m.enc_proj, Act::kNone, m.enc_out.view(), pool);        // [T, 128]
+  linear(m.memory, m.enc_proj, Act::kNone, m.enc_out.view(), pool);  // [T, 128]
   if (!m.all_valid) {
     // M ⊙ valid: a zeroed token projects to the bias alone.
     for (int64_t i = 0; i < t_count; ++i) {
-      if (!m.valid[i]) std::copy(m.enc_proj.bias.data(), m.enc_proj.bias.data() + kHidden,
-                                 m.enc_out.data() + i * kHidden);
+      if (!m.valid[i])
+        std::copy(m.enc_proj.bias.data(), m.enc_proj.bias.data() + kHidden,
+                  m.enc_out.data() + i * kHidden);
     }
   }
   layer_norm(m.enc_out, ConstTensorView(), m.enc_norm, m.enc_out.view(), pool);
-  linear(m.enc_out, m.enc_score, Act::kNone, m.enc_logits.view(), pool);   // [T, C]
+  linear(m.enc_out, m.enc_score, Act::kNone, m.enc_logits.view(), pool);  // [T, C]
   put(trace, "dec.enc_output", m.enc_out);
   put(trace, "dec.enc_logits", m.enc_logits);
   for (int64_t i = 0; i < t_count; ++i) {
@@ -404,7 +406,7 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
     std::copy(m.enc_out.data() + i * kHidden, m.enc_out.data() + (i + 1) * kHidden,
               m.t.data() + q * kHidden);
   }
-  m.enc_bbox_head.forward(m.t, m.ref_logit.view(), pool);                  // [Q, 4]
+  m.enc_bbox_head.forward(m.t, m.ref_logit.view(), pool);  // [Q, 4]
   for (int64_t q = 0; q < q_count; ++q) {
     for (int k = 0; k < 4; ++k) {
       const float v = m.ref_logit[q * 4 + k] + m.anchor_logit[m.idx[q] * 4 + k];
@@ -425,7 +427,7 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
   for (int i = 0; i < kLayers; ++i) {
     const DecoderLayer& l = m.layers[i];
 
-    m.query_pos_head.forward(m.ref, m.qpos.view(), pool);                  // [Q, 128]
+    m.query_pos_head.forward(m.ref, m.qpos.view(), pool);  // [Q, 128]
     for (int64_t k = 0; k < qd; ++k) {
       m.qpos[k] = std::min(std::max(m.qpos[k], -kQueryPosClamp), kQueryPosClamp);
     }
@@ -433,15 +435,16 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
     layer_norm(m.t, m.attn, l.norm1, m.t.view(), pool);
 
     for (int64_t k = 0; k < qd; ++k) m.z[k] = m.t[k] + m.qpos[k];
-    linear(m.z, l.sampling, Act::kNone, m.samp.view(), pool);              // [Q, 288]
+    linear(m.z, l.sampling, Act::kNone, m.samp.view(), pool);             // [Q, 288]
     deform_attn(m.memory, m.ref, m.samp, m.deform, m.attn.view(), pool);  // ca [Q, 128]
 
     for (int64_t q = 0; q < q_count; ++q) {
-      std::copy(m.t.data() + q * kHidden, m.t.data() + (q + 1) * kHidden, m.tc.data() + q * 2 * kHidden);
+      std::copy(m.t.data() + q * kHidden, m.t.data() + (q + 1) * kHidden,
+                m.tc.data() + q * 2 * kHidden);
       std::copy(m.attn.data() + q * kHidden, m.attn.data() + (q + 1) * kHidden,
                 m.tc.data() + q * 2 * kHidden + kHidden);
     }
-    linear(m.tc, l.gate, Act::kSigmoid, m.gamma.view(), pool);             // [Q, 256]
+    linear(m.tc, l.gate, Act::kSigmoid, m.gamma.view(), pool);  // [Q, 256]
     for (int64_t q = 0; q < q_count; ++q) {
       const float* g = m.gamma.data() + q * 2 * kHidden;
       const float* tq = m.t.data() + q * kHidden;
@@ -451,18 +454,18 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
     }
     layer_norm(m.f, ConstTensorView(), l.gate_norm, m.t.view(), pool);
 
-    linear(m.t, l.linear1, m.act, m.ffn.view(), pool);                     // [Q, 512]
-    linear(m.ffn, l.linear2, Act::kNone, m.f.view(), pool);                // [Q, 128]
+    linear(m.t, l.linear1, m.act, m.ffn.view(), pool);       // [Q, 512]
+    linear(m.ffn, l.linear2, Act::kNone, m.f.view(), pool);  // [Q, 128]
     layer_norm(m.t, m.f, l.norm3, m.t.view(), pool, kFfnClamp);
     if (trace != nullptr) trace_put(trace, "dec.layer" + std::to_string(i) + ".t", m.t);
 
     if (i == 0) {
-      m.pre_bbox_head.forward(m.t, m.r_init.view(), pool);                 // [Q, 4] logits
+      m.pre_bbox_head.forward(m.t, m.r_init.view(), pool);  // [Q, 4] logits
       for (int64_t k = 0; k < q_count * 4; ++k) {
         m.r_init[k] = logistic(m.r_init[k] + logit_eps(m.ref[k]));
       }
       put(trace, "dec.r_init", m.r_init);
-      m.dec_bbox_head[0].forward(m.t, m.corners.view(), pool);             // t + 0, + 0
+      m.dec_bbox_head[0].forward(m.t, m.corners.view(), pool);  // t + 0, + 0
     } else {
       for (int64_t k = 0; k < qd; ++k) m.z[k] = m.t[k] + m.t_prev[k];
       m.dec_bbox_head[i].forward(m.z, m.corners.view(), pool);
@@ -473,14 +476,15 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
     m.decode_boxes(last ? boxes.view() : m.ref.view());
     if (trace != nullptr) {
       trace_put(trace, "dec.layer" + std::to_string(i) + ".corners", m.corners);
-      trace_put(trace, "dec.layer" + std::to_string(i) + ".box", last ? boxes.view() : m.ref.view());
+      trace_put(trace, "dec.layer" + std::to_string(i) + ".box",
+                last ? boxes.view() : m.ref.view());
     }
     if (last) break;
     std::copy(m.t.data(), m.t.data() + qd, m.t_prev.data());
     std::copy(m.corners.data(), m.corners.data() + q_count * kCorners, m.corners_prev.data());
   }
 
-  linear(m.t, m.score_head, Act::kNone, logits.view(), pool);              // [Q, C]
+  linear(m.t, m.score_head, Act::kNone, logits.view(), pool);  // [Q, C]
   m.quality(pool);
   for (int64_t q = 0; q < q_count; ++q) {
     for (int64_t k = 0; k < c; ++k) logits[q * c + k] += m.lqe_out[q];

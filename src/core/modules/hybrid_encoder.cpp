@@ -28,8 +28,8 @@
 namespace jfd3 {
 namespace {
 
-constexpr int64_t kHidden = 128;     // hidden_dim
-constexpr int kHeads = 8;            // AIFI nhead
+constexpr int64_t kHidden = 128;       // hidden_dim
+constexpr int kHeads = 8;              // AIFI nhead
 constexpr int64_t kFeedforward = 512;  // AIFI dim_feedforward
 constexpr float kPeTemperature = 10000.0f;
 
@@ -52,7 +52,9 @@ Conv2d vgg_block(const Weights& w, const std::string& name, int64_t c) {
   ConvWeights w3 = load_conv(w, name + ".conv1.conv", {c, c, 3, 3}, name + ".conv1.norm");
   const ConvWeights w1 = load_conv(w, name + ".conv2.conv", {c, c, 1, 1}, name + ".conv2.norm");
   for (int64_t o = 0; o < c; ++o) {
-    for (int64_t i = 0; i < c; ++i) w3.weight[((o * c + i) * 3 + 1) * 3 + 1] += w1.weight[o * c + i];
+    for (int64_t i = 0; i < c; ++i) {
+      w3.weight[((o * c + i) * 3 + 1) * 3 + 1] += w1.weight[o * c + i];  // centre tap
+    }
     w3.bias[o] += w1.bias[o];
   }
   return Conv2d(std::move(w3), Conv2dParams::same(1), kSiLU);
@@ -140,16 +142,16 @@ struct RepNCSPELAN4 {
     tmp.reshape(Shape{c4, h, wd});
   }
   void forward(ConstTensorView x, TensorView out, ThreadPool& pool) const {
-    cv1.forward(x, channels(cat, 0, c3), pool);                          // y0 ‖ y1
+    cv1.forward(x, channels(cat, 0, c3), pool);  // y0 ‖ y1
     cv2_0.forward(channels(cat, c3 / 2, c3 / 2), tmp.view(), pool);
-    cv2_1.forward(tmp, channels(cat, c3, c4), pool);                     // y2
+    cv2_1.forward(tmp, channels(cat, c3, c4), pool);  // y2
     cv3_0.forward(channels(cat, c3, c4), tmp.view(), pool);
-    cv3_1.forward(tmp, channels(cat, c3 + c4, c4), pool);                // y3
+    cv3_1.forward(tmp, channels(cat, c3 + c4, c4), pool);  // y3
     cv4.forward(cat, out, pool);
   }
 };
 
-// trace_put that builds the name's std::string only when tracing (the frame loop allocates nothing).
+// trace_put that builds the name's std::string only when tracing: the frame loop allocates nothing.
 inline void put(Trace* trace, const char* name, ConstTensorView v) {
   if (trace != nullptr) trace_put(trace, name, v);
 }
@@ -180,15 +182,15 @@ struct HybridEncoder::Impl {
 
   // Per size.
   int64_t h4 = 0, w4 = 0, h5 = 0, w5 = 0;
-  Tensor pos;               // [h5·w5, 128] AIFI position embedding (§2.5.2)
-  mutable Tensor s5;        // [128, h5, w5]
-  mutable Tensor tokens;    // [h5·w5, 128]
-  mutable Tensor attn;      // [h5·w5, 128]
-  mutable Tensor ffn;       // [h5·w5, 512]
-  mutable Tensor aifi;      // [128, h5, w5]
-  mutable Tensor cat4;      // [256, h4, w4] = up2(Y5) ‖ S4
-  mutable Tensor cat5;      // [256, h5, w5] = SCDown(P4) ‖ Y5
-  mutable Tensor scdown;    // [128, h4, w4] SCDown's 1×1 output
+  Tensor pos;             // [h5·w5, 128] AIFI position embedding (§2.5.2)
+  mutable Tensor s5;      // [128, h5, w5]
+  mutable Tensor tokens;  // [h5·w5, 128]
+  mutable Tensor attn;    // [h5·w5, 128]
+  mutable Tensor ffn;     // [h5·w5, 512]
+  mutable Tensor aifi;    // [128, h5, w5]
+  mutable Tensor cat4;    // [256, h4, w4] = up2(Y5) ‖ S4
+  mutable Tensor cat5;    // [256, h5, w5] = SCDown(P4) ‖ Y5
+  mutable Tensor scdown;  // [128, h4, w4] SCDown's 1×1 output
 };
 
 HybridEncoder::HybridEncoder() : impl_(std::make_unique<Impl>()) {}
@@ -202,8 +204,8 @@ void HybridEncoder::load(const Weights& w) {
   const int64_t in_ch[2] = {512, 1024};  // N config (spec §5 item 21)
   for (int l = 0; l < 2; ++l) {
     const std::string name = "input_proj." + std::to_string(l);
-    m.input_proj[l] = Conv2d(load_conv(w, name + ".conv", {kHidden, in_ch[l], 1, 1}, name + ".norm"),
-                             Conv2dParams{});
+    m.input_proj[l] = Conv2d(
+        load_conv(w, name + ".conv", {kHidden, in_ch[l], 1, 1}, name + ".norm"), Conv2dParams{});
   }
   const std::string aifi = "encoder.0.layers.0.";
   m.self_attn = MultiheadAttention(load_mha(w, aifi + "self_attn", kHidden, kHeads));
@@ -284,13 +286,13 @@ void HybridEncoder::forward(ConstTensorView c4, ConstTensorView c5, Tensor& p4, 
   put(trace, "enc.S5", m.s5);
 
   // AIFI: one post-norm transformer layer over the h5·w5 tokens of S5.
-  map_to_tokens(m.s5.data(), kHidden, n5, m.tokens.data());             // [n5, 128]
-  m.self_attn.forward(m.tokens, m.pos, m.attn.view(), pool);           // [n5, 128]
-  layer_norm(m.tokens, m.attn, m.norm1, m.tokens.view(), pool);        // t = LN1(t + MHA)
-  linear(m.tokens, m.linear1, Act::kGELU, m.ffn.view(), pool);         // [n5, 512]
-  linear(m.ffn, m.linear2, Act::kNone, m.attn.view(), pool);           // [n5, 128]
-  layer_norm(m.tokens, m.attn, m.norm2, m.tokens.view(), pool);        // t = LN2(t + FFN)
-  tokens_to_map(m.tokens.data(), kHidden, n5, m.aifi.data());          // [128, h5, w5]
+  map_to_tokens(m.s5.data(), kHidden, n5, m.tokens.data());      // [n5, 128]
+  m.self_attn.forward(m.tokens, m.pos, m.attn.view(), pool);     // [n5, 128]
+  layer_norm(m.tokens, m.attn, m.norm1, m.tokens.view(), pool);  // t = LN1(t + MHA)
+  linear(m.tokens, m.linear1, Act::kGELU, m.ffn.view(), pool);   // [n5, 512]
+  linear(m.ffn, m.linear2, Act::kNone, m.attn.view(), pool);     // [n5, 128]
+  layer_norm(m.tokens, m.attn, m.norm2, m.tokens.view(), pool);  // t = LN2(t + FFN)
+  tokens_to_map(m.tokens.data(), kHidden, n5, m.aifi.data());    // [128, h5, w5]
   put(trace, "enc.aifi", m.aifi);
 
   // Top-down: Y5 straight into the bottom-up concat, its ×2 upsampling into the top-down one.
