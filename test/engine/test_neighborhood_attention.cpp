@@ -93,6 +93,19 @@ TEST(NeighborhoodAttention, OneHotRpbPicksRelativeOffset) {
   }
 }
 
+TEST(NeighborhoodAttention, ExpInplace) {
+  std::vector<float> x;
+  for (float v = -100.0f; v <= 100.0f; v += 0.0137f) x.push_back(v);
+  x.push_back(0.0f);
+  std::vector<float> y = x;
+  exp_inplace(y.data(), static_cast<int64_t>(y.size()));
+  for (size_t i = 0; i < x.size(); ++i) {
+    const double want = std::exp(std::min(std::max(double(x[i]), -87.0), 88.0));  // clamped
+    ASSERT_NEAR(y[i] / want, 1.0, 2e-7) << "x = " << x[i];
+  }
+  EXPECT_EQ(y.back(), 1.0f);
+}
+
 struct Case {
   int k;
   int64_t g, d, h, w;

@@ -53,4 +53,8 @@ void na2d_row(const NaWindows& win, const float* rpb, int64_t i, float* logits, 
 void na2d(const NaWindows& win, TensorView logits, ConstTensorView rpb, ConstTensorView value,
           TensorView out, ThreadPool& pool);
 
+// exp(x) in place, x clamped to [−87, 88]: the vectorisable exp of the soft-max above (≤ 1e-7
+// relative error), also used by FSGM's sigmoid gates.
+void exp_inplace(float* x, int64_t n);
+
 }  // namespace jfd3

@@ -2,7 +2,7 @@
 // P = F3 [3,h,w], G = 4 groups of 2 channels, K1 = 5, K2 = 7:
 //
 //   hf      = guide_proj(HPF(P))                  [16,h,w]  HPF before the 1×1 (they commute)
-//   key_map = hf ⊙ (σ(deconv(convpool(hf))) + σ(Wsa·hf + bsa))                   SCA + CDSA
+//   key_map = hf ⊙ (σ(deconv(convpool(hf))) + σ(Wsa·HPF(P) + bsa))               SCA + CDSA
 //   q       = 0.5·BN(Wq·x)                        [8,h,w]   (BN and 0.5 folded)
 //   k       = BN(Wk·pool7(key_map))               [8,49]    (BN folded)
 //   A[2g+c] = Wp·k[2g+c]                          [8,74]    factored weight_proj (§2.3.3)
@@ -75,21 +75,27 @@ ConvWeights merged_lepe(const Weights& w) {
   return merged;
 }
 
-// CDSA's pwconv1 (16→4, bias) → BN → pwconv2 (4→16, bias) has no non-linearity: one 1×1 16→16.
-ConvWeights merged_cdsa(const Weights& w) {
+// CDSA's pwconv1 (16→4, bias) → BN → pwconv2 (4→16, bias) has no non-linearity: one 1×1 16→16,
+// and since its input is hf = Wg·HPF(P), also one 1×1 3→16 straight from the filtered prior:
+//   Wsa = W2·W1'·Wg [16, 3],  bsa = W2·b1' + b2   (W1', b1' with sa.bn folded).
+ConvWeights merged_cdsa(const Weights& w, const Tensor& guide_proj) {
   const ConvWeights c1 = load_conv(w, "frm.sa.pwconv1", {4, kDim, 1, 1}, "frm.sa.bn");
   const ConvWeights c2 = load_conv(w, "frm.sa.pwconv2", {kDim, 4, 1, 1});
   ConvWeights out;
-  out.weight = Tensor(Shape{kDim, kDim, 1, 1});
+  out.weight = Tensor(Shape{kDim, 3, 1, 1});
   out.bias = Tensor(Shape{kDim});
   for (int64_t o = 0; o < kDim; ++o) {
     double b = c2.bias[o];
     for (int64_t m = 0; m < 4; ++m) b += double(c2.weight[o * 4 + m]) * c1.bias[m];
     out.bias[o] = static_cast<float>(b);
-    for (int64_t i = 0; i < kDim; ++i) {
+    for (int64_t i = 0; i < 3; ++i) {
       double acc = 0.0;
-      for (int64_t m = 0; m < 4; ++m) acc += double(c2.weight[o * 4 + m]) * c1.weight[m * kDim + i];
-      out.weight[o * kDim + i] = static_cast<float>(acc);
+      for (int64_t m = 0; m < 4; ++m) {
+        for (int64_t c = 0; c < kDim; ++c) {
+          acc += double(c2.weight[o * 4 + m]) * c1.weight[m * kDim + c] * guide_proj[c * 3 + i];
+        }
+      }
+      out.weight[o * 3 + i] = static_cast<float>(acc);
     }
   }
   return out;
@@ -110,7 +116,7 @@ struct Fsgm::Impl {
   Conv2d convpool;        // SCA: depthwise 4×4 stride 4 with bias
   Tensor deconv_w;        // SCA: ConvTranspose 4×4 stride 4, [Cin=16, Cout=16, 4, 4]
   Tensor deconv_b;        // [16]
-  Conv2d cdsa;            // CDSA logits: 1×1 16→16 with bias (sigmoid applied in the key pass)
+  Conv2d cdsa;            // CDSA logits from HPF(P): 1×1 3→16 with bias (σ in the key pass)
   Conv2d query;           // 1×1 16→8, BN and 0.5 folded
   ConvWeights key;        // 1×1 16→8 after the pool, BN folded
   Tensor proj_w, proj_b;  // weight_proj [74, 49], [74]
@@ -150,7 +156,8 @@ Fsgm& Fsgm::operator=(Fsgm&&) noexcept = default;
 void Fsgm::load(const Weights& w) {
   Impl& m = *impl_;
   const Weights g = w.sub("guide");
-  m.guide_proj = Conv2d(conv_only(w.get("guide_proj.weight", {kDim, 3, 1, 1})), Conv2dParams{});
+  const Tensor guide_proj = w.get("guide_proj.weight", {kDim, 3, 1, 1});
+  m.guide_proj = Conv2d(conv_only(guide_proj), Conv2dParams{});
   m.proj_out =
       Conv2d(conv_only(w.get("guide_proj_out.weight", {kDim, kDim, 1, 1})), Conv2dParams{});
 
@@ -160,7 +167,7 @@ void Fsgm::load(const Weights& w) {
                       Conv2dParams::same(0, 4, static_cast<int>(kDim)));
   m.deconv_w = g.get("frm.ca.deconv.weight", {kDim, kDim, 4, 4});
   m.deconv_b = g.get("frm.ca.deconv.bias", {kDim});
-  m.cdsa = Conv2d(merged_cdsa(g), Conv2dParams{});
+  m.cdsa = Conv2d(merged_cdsa(g, guide_proj), Conv2dParams{});
 
   ConvWeights query = load_conv(g, "weight_query.0", {kHalf, kDim, 1, 1}, "weight_query.1");
   for (int64_t i = 0; i < query.weight.numel(); ++i) query.weight[i] *= kScale;
@@ -192,7 +199,7 @@ void Fsgm::prepare(int64_t h, int64_t w) {
   m.filter = HighPassFilter(m.hpf);
   m.filter.prepare(3, h, w);
   m.convpool.prepare(map16);
-  m.cdsa.prepare(map16);
+  m.cdsa.prepare(Shape{3, h, w});
   m.query.prepare(map16);
   m.dyconv.prepare(map16);
   m.lepe.prepare(map16);
@@ -221,37 +228,40 @@ void Fsgm::prepare(int64_t h, int64_t w) {
 // computed in the same pass, one task per (output channel, output row).
 void Fsgm::Impl::key_pass(ThreadPool& pool) const {
   const int64_t hw = h * w, h4 = h / 4, w4 = w / 4;
-  pool.parallel_for(
-      kDim * h,
-      [&](int64_t begin, int64_t end) {
-        constexpr int64_t kChunk = 64;  // columns per stack chunk (a multiple of 4)
-        alignas(64) float u_buf[kChunk];
-        for (int64_t t = begin; t < end; ++t) {
-          const int64_t o = t / h, r = t % h, i = r / 4, a = r % 4;
-          float wv[kDim][4];  // W[c, o, a, :]
+  auto rows = [&](int64_t begin, int64_t end) {
+    constexpr int64_t kChunk = 64;  // columns per stack chunk (a multiple of 4)
+    alignas(64) float eu_buf[kChunk];
+    alignas(64) float ez_buf[kChunk];
+    for (int64_t t = begin; t < end; ++t) {
+      const int64_t o = t / h, r = t % h, i = r / 4, a = r % 4;
+      float wv[kDim][4];  // W[c, o, a, :]
+      for (int64_t c = 0; c < kDim; ++c) {
+        for (int b = 0; b < 4; ++b) wv[c][b] = deconv_w[((c * kDim + o) * 4 + a) * 4 + b];
+      }
+      const float* prow = pooled.data() + i * w4;  // channel c at prow + c·h4·w4
+      for (int64_t c0 = 0; c0 < w; c0 += kChunk) {
+        const int64_t n = std::min(kChunk, w - c0);
+        for (int64_t s = 0; s < n; s += 4) {
+          const int64_t j = (c0 + s) / 4;
+          float acc[4] = {deconv_b[o], deconv_b[o], deconv_b[o], deconv_b[o]};
           for (int64_t c = 0; c < kDim; ++c) {
-            for (int b = 0; b < 4; ++b) wv[c][b] = deconv_w[((c * kDim + o) * 4 + a) * 4 + b];
+            const float p = prow[c * h4 * w4 + j];
+            for (int b = 0; b < 4; ++b) acc[b] += p * wv[c][b];
           }
-          const float* prow = pooled.data() + i * w4;  // channel c at prow + c·h4·w4
-          for (int64_t c0 = 0; c0 < w; c0 += kChunk) {
-            const int64_t n = std::min(kChunk, w - c0);
-            for (int64_t s = 0; s < n; s += 4) {
-              const int64_t j = (c0 + s) / 4;
-              float acc[4] = {deconv_b[o], deconv_b[o], deconv_b[o], deconv_b[o]};
-              for (int64_t c = 0; c < kDim; ++c) {
-                const float p = prow[c * h4 * w4 + j];
-                for (int b = 0; b < 4; ++b) acc[b] += p * wv[c][b];
-              }
-              for (int b = 0; b < 4; ++b) u_buf[s + b] = acc[b];
-            }
-            const int64_t off = o * hw + r * w + c0;
-            Eigen::Map<const Array> u(u_buf, n), z(sa.data() + off, n), x(hf.data() + off, n);
-            Eigen::Map<Array> y(key_map.data() + off, n);
-            y = x * ((1.0f + (-u).exp()).inverse() + (1.0f + (-z).exp()).inverse());
-          }
+          for (int b = 0; b < 4; ++b) eu_buf[s + b] = -acc[b];
         }
-      },
-      4);
+        const int64_t off = o * hw + r * w + c0;
+        Eigen::Map<Array> eu(eu_buf, n), ez(ez_buf, n);
+        ez = -Eigen::Map<const Array>(sa.data() + off, n);
+        exp_inplace(eu_buf, n);  // exp(−u)
+        exp_inplace(ez_buf, n);  // exp(−z)
+        Eigen::Map<Array>(key_map.data() + off, n) =
+            Eigen::Map<const Array>(hf.data() + off, n) *
+            ((1.0f + eu).inverse() + (1.0f + ez).inverse());
+      }
+    }
+  };
+  pool.parallel_for(kDim * h, rows, 4);
 }
 
 // Logits, soft-max and NA-AV for every (row, group, window), rows split into kSlots slots.
@@ -300,7 +310,7 @@ void Fsgm::forward(ConstTensorView stem, ConstTensorView prior, Tensor& out, Thr
   m.guide_proj.forward(m.hf3, m.hf, pool);  // [16, h, w]
   put(trace, "fsgm.hf", m.hf);
   m.convpool.forward(m.hf, m.pooled, pool);  // [16, h/4, w/4]
-  m.cdsa.forward(m.hf, m.sa, pool);          // [16, h, w]
+  m.cdsa.forward(m.hf3, m.sa, pool);         // [16, h, w]
   m.key_pass(pool);
   put(trace, "fsgm.key_map", m.key_map);
 
