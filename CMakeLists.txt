@@ -46,6 +46,7 @@ find_package(nlohmann_json 3 REQUIRED)
 add_message_files(FILES Detection.msg DetectionArray.msg)
 generate_messages(DEPENDENCIES std_msgs geometry_msgs)
 # >>> ros interface (issue 4): dynamic_reconfigure options (must precede catkin_package)
+generate_dynamic_reconfigure_options(cfg/Detector.cfg)
 # <<< ros interface (issue 4)
 
 catkin_package(
@@ -107,6 +108,77 @@ install(TARGETS jfd3_data jfd3_blur_dataset jfd3_blur jfd3_eval
 # Command-line tools (src/tools/, one file each)
 # ---------------------------------------------------------------------------------------------
 
+# >>> ros interface (issue 4)
+# ROS interface (src/ros/, docs/ros.md). jfd3_ros_support holds what is testable without a ROS
+# master (bearings, frame conversion and checks, parameter ranges, timing windows); the nodelet
+# is one .cpp over it; `detector` (rosrun jfd3_ros detector) loads the same nodelet with
+# nodelet::Loader. nodelet_plugins.xml names lib/libjfd3_ros_nodelet.
+add_library(jfd3_ros_support STATIC
+  src/ros/bearing.cpp
+  src/ros/frame_conversion.cpp
+  src/ros/latency_stats.cpp
+  src/ros/parameters.cpp
+)
+set_target_properties(jfd3_ros_support PROPERTIES POSITION_INDEPENDENT_CODE ON)
+target_include_directories(jfd3_ros_support PUBLIC include ${catkin_INCLUDE_DIRS})
+target_link_libraries(jfd3_ros_support PUBLIC jfd3_core ${catkin_LIBRARIES})
+target_compile_options(jfd3_ros_support PRIVATE ${JFD3_WARNINGS})
+
+add_library(jfd3_ros_nodelet src/ros/detector_nodelet.cpp)
+target_link_libraries(jfd3_ros_nodelet jfd3_ros_support jfd3_core ${catkin_LIBRARIES})
+add_dependencies(jfd3_ros_nodelet ${PROJECT_NAME}_gencfg ${${PROJECT_NAME}_EXPORTED_TARGETS}
+                 ${catkin_EXPORTED_TARGETS})
+target_compile_options(jfd3_ros_nodelet PRIVATE ${JFD3_WARNINGS})
+
+add_executable(jfd3_ros_detector_node src/ros/detector_node.cpp)
+set_target_properties(jfd3_ros_detector_node PROPERTIES OUTPUT_NAME detector)
+target_link_libraries(jfd3_ros_detector_node ${catkin_LIBRARIES})
+target_include_directories(jfd3_ros_detector_node PRIVATE ${catkin_INCLUDE_DIRS})
+target_compile_options(jfd3_ros_detector_node PRIVATE ${JFD3_WARNINGS})
+# Loading the plugin needs the library built, though nothing links it.
+add_dependencies(jfd3_ros_detector_node jfd3_ros_nodelet)
+
+# detection_monitor: per-frame lines and a summary (demo.launch, latency measurements).
+add_executable(jfd3_ros_detection_monitor src/ros/detection_monitor.cpp)
+set_target_properties(jfd3_ros_detection_monitor PROPERTIES OUTPUT_NAME detection_monitor)
+target_link_libraries(jfd3_ros_detection_monitor jfd3_ros_support ${catkin_LIBRARIES})
+target_compile_definitions(jfd3_ros_detection_monitor PRIVATE
+  JFD3_REFERENCE_MODEL="${CMAKE_CURRENT_BINARY_DIR}/golden/reference_model.safetensors")
+add_dependencies(jfd3_ros_detection_monitor ${${PROJECT_NAME}_EXPORTED_TARGETS})
+target_compile_options(jfd3_ros_detection_monitor PRIVATE ${JFD3_WARNINGS})
+
+# jfd3_make_bag: a video or image sequence -> Image + CameraInfo (+ static TF) bag.
+add_executable(jfd3_make_bag src/tools/jfd3_make_bag.cpp)
+target_include_directories(jfd3_make_bag PRIVATE ${catkin_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(jfd3_make_bag ${catkin_LIBRARIES} ${OpenCV_LIBS})
+target_compile_options(jfd3_make_bag PRIVATE ${JFD3_WARNINGS})
+
+# The demo bag (demo.launch): every 5th frame of the bundled CC0 clip at 6 Hz, with camera_info
+# and a static gimbal transform, written into the devel space's share folder, where
+# $(find jfd3_ros)/demo/... finds it. Nothing large is committed.
+set(JFD3_DEMO_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_SHARE_DESTINATION}/demo)
+set(JFD3_DEMO_CLIP ${PROJECT_SOURCE_DIR}/test/fixtures/IR_DRONE_025.mp4)
+add_custom_command(
+  OUTPUT ${JFD3_DEMO_DIR}/ir_drone_025.bag
+  COMMAND ${CMAKE_COMMAND} -E make_directory ${JFD3_DEMO_DIR}
+  COMMAND jfd3_make_bag --video ${JFD3_DEMO_CLIP} --every 5 --rate 6 --out
+          ${JFD3_DEMO_DIR}/ir_drone_025.bag --static-tf base_link 0 0 1.5 0 -5 0
+  DEPENDS jfd3_make_bag ${JFD3_DEMO_CLIP}
+  COMMENT "Writing the demo bag from the bundled IR clip"
+  VERBATIM)
+add_custom_target(jfd3_demo_bag ALL DEPENDS ${JFD3_DEMO_DIR}/ir_drone_025.bag)
+
+install(TARGETS jfd3_ros_nodelet jfd3_ros_detector_node jfd3_ros_detection_monitor jfd3_make_bag
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(FILES ${JFD3_DEMO_DIR}/ir_drone_025.bag DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/demo)
+install(DIRECTORY launch config rviz cfg DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
+        USE_SOURCE_PERMISSIONS)
+install(DIRECTORY include/jfd3_ros/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
+# <<< ros interface (issue 4)
+
 # ---------------------------------------------------------------------------------------------
 # Tests. Engine gtests run without a ROS master; ROS tests are rostests with a real roscore.
 # ---------------------------------------------------------------------------------------------
@@ -157,6 +229,47 @@ if(CATKIN_ENABLE_TESTING)
   endforeach()
   add_dependencies(test_data_tools jfd3_blur jfd3_eval)
   # <<< data/eval (issue 5)
+
+  # >>> ros interface (issue 4)
+  # Plain gtests of the ROS interface's helpers (no master).
+  foreach(test_name test_ros_bearing test_ros_frame_conversion test_ros_latency_stats
+                    test_ros_parameters)
+    catkin_add_gtest(${test_name} test/ros/${test_name}.cpp)
+    target_link_libraries(${test_name} jfd3_ros_support gtest_main)
+    target_compile_options(${test_name} PRIVATE ${JFD3_WARNINGS})
+  endforeach()
+
+  # rostests: a real roscore and nodelet manager. One gtest binary; each .test file runs the
+  # suites that fit its graph. The model is the fixed-seed reference weights, passed as an arg.
+  set(JFD3_ROS_TEST_MODEL ${JFD3_GOLDEN_DIR}/reference_model.safetensors)
+  add_executable(test_ros_detector EXCLUDE_FROM_ALL test/ros/test_ros_detector.cpp)
+  target_link_libraries(test_ros_detector jfd3_ros_support ${catkin_LIBRARIES} ${GTEST_LIBRARIES})
+  target_include_directories(test_ros_detector PRIVATE ${catkin_INCLUDE_DIRS} ${GTEST_INCLUDE_DIRS})
+  target_compile_options(test_ros_detector PRIVATE ${JFD3_WARNINGS})
+  add_dependencies(test_ros_detector ${${PROJECT_NAME}_EXPORTED_TARGETS} jfd3_golden
+                   jfd3_ros_nodelet jfd3_ros_detector_node)
+  if(TARGET tests)
+    add_dependencies(tests test_ros_detector)
+  endif()
+  add_rostest(test/ros/detector_nodelet.test ARGS model:=${JFD3_ROS_TEST_MODEL}
+              DEPENDENCIES test_ros_detector)
+  add_rostest(test/ros/detector_node.test ARGS model:=${JFD3_ROS_TEST_MODEL}
+              DEPENDENCIES test_ros_detector)
+
+  # bag.launch end to end over a bag written at build time from the bundled clip.
+  set(JFD3_ROS_TEST_BAG ${CMAKE_CURRENT_BINARY_DIR}/test_ros/drone_320x256.bag)
+  add_custom_command(
+    OUTPUT ${JFD3_ROS_TEST_BAG}
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_CURRENT_BINARY_DIR}/test_ros
+    COMMAND jfd3_make_bag --video ${JFD3_DEMO_CLIP} --every 10 --max-frames 12 --rate 4
+            --encoding mono16 --out ${JFD3_ROS_TEST_BAG} --static-tf base_link 0 0 1 30 -10 0
+    DEPENDS jfd3_make_bag ${JFD3_DEMO_CLIP}
+    VERBATIM)
+  add_custom_target(jfd3_ros_test_bag DEPENDS ${JFD3_ROS_TEST_BAG})
+  add_dependencies(test_ros_detector jfd3_ros_test_bag jfd3_ros_detection_monitor)
+  add_rostest(test/ros/bag.test ARGS model:=${JFD3_ROS_TEST_MODEL} bag:=${JFD3_ROS_TEST_BAG}
+              DEPENDENCIES test_ros_detector)
+  # <<< ros interface (issue 4)
 
   add_rostest_gtest(test_messages_roundtrip test/messages_roundtrip.test
                     test/test_messages_roundtrip.cpp)

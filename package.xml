@@ -35,9 +35,15 @@
   <depend>eigen</depend>
   <depend>libopencv-dev</depend>
   <depend>nlohmann-json-dev</depend>
+  <!-- rosrun jfd3_ros detector; rosbag play in bag.launch and demo.launch -->
+  <exec_depend>rosbash</exec_depend>
 
   <test_depend>rostest</test_depend>
   <test_depend>gtest</test_depend>
   <test_depend>python3-torch</test_depend>
   <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <nodelet plugin="${prefix}/nodelet_plugins.xml"/>
+  </export>
 </package>

@@ -1,0 +1,814 @@
+// rostests of the jfd3_ros/Detector nodelet's wiring: synthetic frames in, invariants out
+// (STYLE.md 11). The graph comes from the .test file that runs this binary with a filter:
+//   detector_nodelet.test  Nodelet.*  one manager with five detectors (cam_a .. cam_x, below)
+//   detector_node.test     Node.*     the rosrun executable, standalone
+//   bag.test               Bag.*      bag.launch over a bag written by jfd3_make_bag
+// The model is the fixed-seed random reference weights: real detections, meaningless scores.
+// Every wait is on a condition with a (wall-clock) timeout, never a bare sleep.
+#include <algorithm>
+#include <cmath>
+#include <condition_variable>
+#include <functional>
+#include <map>
+#include <mutex>
+#include <set>
+#include <string>
+#include <vector>
+
+#include <diagnostic_msgs/DiagnosticArray.h>
+#include <dynamic_reconfigure/Reconfigure.h>
+#include <gtest/gtest.h>
+#include <nodelet/NodeletList.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+#include <ros/ros.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <tf2/LinearMath/Matrix3x3.h>
+#include <tf2/LinearMath/Quaternion.h>
+#include <tf2_ros/static_transform_broadcaster.h>
+#include <visualization_msgs/MarkerArray.h>
+
+#include "jfd3_ros/DetectionArray.h"
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+constexpr double kTimeout = 30.0;  // s; generous: the CI machine is small and shared
+
+// Waits (wall clock) until pred() holds; pred runs under `mutex`.
+bool wait_until(std::mutex& mutex, std::condition_variable& cv, double timeout,
+                const std::function<bool()>& pred) {
+  std::unique_lock<std::mutex> lock(mutex);
+  return cv.wait_for(lock, std::chrono::duration<double>(timeout), pred);
+}
+
+// ----- Synthetic frames ------------------------------------------------------------------------
+
+// Noise with two warm blobs (a stand-in for a small target), fixed seed.
+cv::Mat scene8(int h, int w, int seed) {
+  cv::Mat m(h, w, CV_8UC1);
+  cv::RNG rng(seed);
+  rng.fill(m, cv::RNG::NORMAL, 60, 8);
+  cv::circle(m, {w / 3, h / 3}, std::max(2, w / 40), 230, -1);
+  cv::circle(m, {2 * w / 3, h / 2}, std::max(2, w / 30), 200, -1);
+  return m;
+}
+
+sensor_msgs::ImagePtr to_msg(const cv::Mat& m, const std::string& encoding,
+                             const std::string& frame_id, const ros::Time& stamp,
+                             bool big_endian = false) {
+  auto img = boost::make_shared<sensor_msgs::Image>();
+  img->header.stamp = stamp;
+  img->header.frame_id = frame_id;
+  img->width = m.cols;
+  img->height = m.rows;
+  img->encoding = encoding;
+  img->is_bigendian = big_endian;
+  img->step = static_cast<uint32_t>(m.cols * m.elemSize());
+  img->data.resize(static_cast<size_t>(img->step) * m.rows);
+  for (int r = 0; r < m.rows; ++r) {
+    uint8_t* dst = &img->data[static_cast<size_t>(r) * img->step];
+    std::memcpy(dst, m.ptr(r), img->step);
+    if (big_endian && m.elemSize() == 2)
+      for (uint32_t i = 0; i + 1 < img->step; i += 2) std::swap(dst[i], dst[i + 1]);
+  }
+  return img;
+}
+
+sensor_msgs::ImagePtr mono8_msg(int h, int w, const std::string& frame_id, const ros::Time& stamp,
+                                int seed = 1) {
+  return to_msg(scene8(h, w, seed), "mono8", frame_id, stamp);
+}
+
+sensor_msgs::CameraInfo camera_info(const std::string& frame_id, int w, int h, double fx,
+                                    double fy, double cx, double cy) {
+  sensor_msgs::CameraInfo info;
+  info.header.frame_id = frame_id;
+  info.width = w;
+  info.height = h;
+  info.distortion_model = "plumb_bob";
+  info.D = {0, 0, 0, 0, 0};
+  info.K = {fx, 0, cx, 0, fy, cy, 0, 0, 1};
+  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  info.P = {fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0};
+  return info;
+}
+
+// Rotation taking optical-frame vectors into a parent frame where the camera body (x fwd, y
+// left, z up) is turned by yaw and pitch.
+tf2::Matrix3x3 parent_from_optical(double yaw, double pitch) {
+  tf2::Quaternion body;
+  body.setRPY(0, pitch, yaw);
+  return tf2::Matrix3x3(body) * tf2::Matrix3x3(0, 0, 1, -1, 0, 0, 0, -1, 0);
+}
+
+// ----- Observers ---------------------------------------------------------------------------------
+
+// /diagnostics, newest status per name.
+class Diagnostics {
+ public:
+  explicit Diagnostics(ros::NodeHandle& nh)
+      : sub_(nh.subscribe("/diagnostics", 100, &Diagnostics::cb, this)) {}
+
+  void cb(const diagnostic_msgs::DiagnosticArrayConstPtr& msg) {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      for (const auto& s : msg->status) latest_[s.name] = s;
+    }
+    cv_.notify_all();
+  }
+
+  // Waits for a status called `name` for which pred holds; returns it (empty name on timeout).
+  diagnostic_msgs::DiagnosticStatus wait_for(
+      const std::string& name,
+      const std::function<bool(const diagnostic_msgs::DiagnosticStatus&)>& pred,
+      double timeout = kTimeout) {
+    diagnostic_msgs::DiagnosticStatus found;
+    wait_until(mutex_, cv_, timeout, [&] {
+      auto it = latest_.find(name);
+      if (it == latest_.end() || !pred(it->second)) return false;
+      found = it->second;
+      return true;
+    });
+    return found;
+  }
+
+  static std::string value(const diagnostic_msgs::DiagnosticStatus& s, const std::string& key) {
+    for (const auto& kv : s.values)
+      if (kv.key == key) return kv.value;
+    return "<missing " + key + ">";
+  }
+  static double number(const diagnostic_msgs::DiagnosticStatus& s, const std::string& key) {
+    return std::atof(value(s, key).c_str());
+  }
+
+ private:
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::map<std::string, diagnostic_msgs::DiagnosticStatus> latest_;
+  ros::Subscriber sub_;
+};
+
+// One detector's topics under its camera namespace.
+class Camera {
+ public:
+  Camera(ros::NodeHandle& nh, const std::string& ns, bool subscribe_outputs = true) : ns_(ns) {
+    image_pub_ = nh.advertise<sensor_msgs::Image>(ns + "/image_raw", 1);
+    info_pub_ = nh.advertise<sensor_msgs::CameraInfo>(ns + "/camera_info", 1, /*latch=*/true);
+    if (subscribe_outputs) subscribe_detections(nh);
+  }
+
+  void subscribe_detections(ros::NodeHandle& nh) {
+    detections_sub_ = nh.subscribe(ns_ + "/detections", 100, &Camera::on_array, this,
+                                   ros::TransportHints().tcpNoDelay());
+  }
+  void unsubscribe_detections() { detections_sub_.shutdown(); }
+
+  // The detector is up when it subscribes to our image topic.
+  bool wait_for_detector(double timeout = 60.0) {
+    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(timeout);
+    while (image_pub_.getNumSubscribers() == 0 || (detections_sub_ && detections_sub_.getNumPublishers() == 0)) {
+      if (ros::WallTime::now() > end || !ros::ok()) return false;
+      ros::WallDuration(0.02).sleep();
+    }
+    return true;
+  }
+
+  void on_array(const jfd3_ros::DetectionArrayConstPtr& msg) {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      arrays_.push_back(msg);
+    }
+    cv_.notify_all();
+  }
+
+  // Publishes `img` (stamped now, unless stamped already) and waits for the array of that stamp.
+  jfd3_ros::DetectionArrayConstPtr detect(const sensor_msgs::ImagePtr& img,
+                                          double timeout = kTimeout) {
+    if (img->header.stamp.isZero()) img->header.stamp = unique_stamp();
+    image_pub_.publish(img);
+    return wait_for_stamp(img->header.stamp, timeout);
+  }
+
+  jfd3_ros::DetectionArrayConstPtr wait_for_stamp(const ros::Time& stamp, double timeout = kTimeout) {
+    jfd3_ros::DetectionArrayConstPtr found;
+    wait_until(mutex_, cv_, timeout, [&] {
+      for (const auto& a : arrays_)
+        if (a->header.stamp == stamp) found = a;
+      return found != nullptr;
+    });
+    return found;
+  }
+
+  std::vector<jfd3_ros::DetectionArrayConstPtr> arrays() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return arrays_;
+  }
+
+  // Stamps strictly increase, and stay close to now so stamp-to-publish is meaningful.
+  ros::Time unique_stamp() {
+    ros::Time t = ros::Time::now();
+    if (t <= last_stamp_) t = last_stamp_ + ros::Duration(0, 1000);
+    last_stamp_ = t;
+    return t;
+  }
+
+  ros::Publisher image_pub_, info_pub_;
+
+ private:
+  std::string ns_;
+  ros::Subscriber detections_sub_;
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::vector<jfd3_ros::DetectionArrayConstPtr> arrays_;
+  ros::Time last_stamp_;
+};
+
+void expect_same_detections(const jfd3_ros::DetectionArray& a, const jfd3_ros::DetectionArray& b,
+                            const std::string& what) {
+  ASSERT_EQ(a.detections.size(), b.detections.size()) << what;
+  for (size_t i = 0; i < a.detections.size(); ++i) {
+    const auto &x = a.detections[i], &y = b.detections[i];
+    EXPECT_NEAR(x.x_min, y.x_min, 1e-3) << what << " #" << i;
+    EXPECT_NEAR(x.y_min, y.y_min, 1e-3) << what << " #" << i;
+    EXPECT_NEAR(x.x_max, y.x_max, 1e-3) << what << " #" << i;
+    EXPECT_NEAR(x.y_max, y.y_max, 1e-3) << what << " #" << i;
+    EXPECT_NEAR(x.score, y.score, 1e-5) << what << " #" << i;
+    EXPECT_EQ(x.class_id, y.class_id) << what << " #" << i;
+  }
+}
+
+void expect_sane_array(const jfd3_ros::DetectionArray& a, uint32_t w, uint32_t h, float threshold) {
+  EXPECT_EQ(a.image_width, w);
+  EXPECT_EQ(a.image_height, h);
+  float previous = 2.0f;
+  for (const auto& d : a.detections) {
+    EXPECT_LE(d.score, previous) << "sorted by descending score";
+    previous = d.score;
+    EXPECT_GE(d.score, threshold);
+    EXPECT_LE(d.score, 1.0f);
+    EXPECT_GE(d.x_min, 0.0f);
+    EXPECT_GE(d.y_min, 0.0f);
+    EXPECT_LE(d.x_max, static_cast<float>(w));
+    EXPECT_LE(d.y_max, static_cast<float>(h));
+    EXPECT_LE(d.x_min, d.x_max);
+    EXPECT_LE(d.y_min, d.y_max);
+    EXPECT_FALSE(d.class_name.empty());
+  }
+  EXPECT_GT(a.processing_ms, 0.0f);
+  const float stages = a.preprocess_ms + a.fdd_ms + a.stem_fsgm_ms + a.backbone_ms + a.encoder_ms +
+                       a.decoder_ms + a.postprocess_ms;
+  EXPECT_NEAR(a.processing_ms, stages, 0.01f + 1e-3f * stages);
+  EXPECT_GE(a.queue_wait_ms, 0.0f);
+}
+
+// ----- The shared graph of detector_nodelet.test -------------------------------------------------
+//   cam_a  score_threshold 0, target_frame gimbal_base, max_pixels 1e6 (most tests)
+//   cam_b  score_threshold 0.99 (the empty scene)
+//   cam_c  input_size_policy native, target_frame missing_frame
+//   cam_l  lazy, score_threshold 0, no camera_info
+//   cam_x  a model file that does not exist
+struct Graph {
+  ros::NodeHandle nh;
+  Diagnostics diagnostics{nh};
+  Camera a{nh, "/cam_a"}, b{nh, "/cam_b"}, c{nh, "/cam_c"};
+  Camera l{nh, "/cam_l", /*subscribe_outputs=*/false};
+  Camera x{nh, "/cam_x"};
+  tf2_ros::StaticTransformBroadcaster tf;
+};
+Graph* graph = nullptr;
+
+class Nodelet : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    graph = new Graph;
+    // The gimbal: camera body yawed 30 deg left and pitched 10 deg up, 0.1 m ahead, 0.3 m up.
+    geometry_msgs::TransformStamped t;
+    t.header.stamp = ros::Time::now();
+    t.header.frame_id = "gimbal_base";
+    t.child_frame_id = "cam_a_optical";
+    t.transform.translation.x = 0.1;
+    t.transform.translation.z = 0.3;
+    tf2::Quaternion q;
+    parent_from_optical(30 * kDeg, -10 * kDeg).getRotation(q);
+    t.transform.rotation.x = q.x();
+    t.transform.rotation.y = q.y();
+    t.transform.rotation.z = q.z();
+    t.transform.rotation.w = q.w();
+    graph->tf.sendTransform(t);
+  }
+  static void TearDownTestSuite() {
+    delete graph;
+    graph = nullptr;
+  }
+  void SetUp() override {
+    ASSERT_TRUE(graph->a.wait_for_detector()) << "cam_a's detector never subscribed";
+  }
+};
+
+TEST_F(Nodelet, LoadsInTheManager) {
+  nodelet::NodeletList list;
+  ASSERT_TRUE(ros::service::waitForService("/manager/list", ros::Duration(kTimeout)));
+  ASSERT_TRUE(ros::service::call("/manager/list", list));
+  for (const char* name : {"/cam_a/detector", "/cam_b/detector", "/cam_c/detector",
+                           "/cam_l/detector"}) {
+    EXPECT_NE(std::find(list.response.nodelets.begin(), list.response.nodelets.end(), name),
+              list.response.nodelets.end())
+        << name << " is not loaded in /manager";
+  }
+}
+
+TEST_F(Nodelet, FrameGivesAnArrayWithItsStampAndFrame) {
+  auto img = mono8_msg(128, 160, "cam_a_optical", ros::Time(0));
+  const auto a = graph->a.detect(img);
+  ASSERT_TRUE(a) << "no detection array for the frame";
+  EXPECT_EQ(a->header.stamp, img->header.stamp);
+  EXPECT_EQ(a->header.frame_id, "cam_a_optical");
+  expect_sane_array(*a, 160, 128, 0.0f);
+  EXPECT_FALSE(a->detections.empty()) << "score_threshold 0 keeps the model's best boxes";
+  EXPECT_LE(a->detections.size(), 100u);
+  EXPECT_EQ(a->detections.front().class_name.rfind("class_", 0), std::string::npos)
+      << "class names come from the model";
+}
+
+TEST_F(Nodelet, EmptySceneGivesAnEmptyArray) {
+  ASSERT_TRUE(graph->b.wait_for_detector());
+  auto img = to_msg(cv::Mat(128, 160, CV_8UC1, cv::Scalar(50)), "mono8", "cam_b_optical",
+                    ros::Time(0));
+  const auto a = graph->b.detect(img);
+  ASSERT_TRUE(a) << "an empty scene must still give an array";
+  EXPECT_TRUE(a->detections.empty()) << "nothing scores 0.99 with the reference weights";
+  EXPECT_EQ(a->header.stamp, img->header.stamp);
+  EXPECT_EQ(a->header.frame_id, "cam_b_optical");
+  expect_sane_array(*a, 160, 128, 0.99f);
+}
+
+TEST_F(Nodelet, EachEncodingWorks) {
+  const cv::Mat grey = scene8(128, 160, 7);
+  cv::Mat wide;
+  grey.convertTo(wide, CV_16UC1, 40.0, 3000.0);  // 14-bit-like IR counts
+  cv::Mat bgr;
+  cv::merge(std::vector<cv::Mat>{grey, 255 - grey, grey / 2}, bgr);
+  cv::Mat rgb;
+  cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+
+  const std::string f = "cam_a_optical";
+  const auto mono8 = graph->a.detect(to_msg(grey, "mono8", f, ros::Time(0)));
+  const auto mono16 = graph->a.detect(to_msg(wide, "mono16", f, ros::Time(0)));
+  const auto u16 = graph->a.detect(to_msg(wide, "16UC1", f, ros::Time(0)));
+  const auto mono16_be = graph->a.detect(to_msg(wide, "mono16", f, ros::Time(0), true));
+  const auto bgr8 = graph->a.detect(to_msg(bgr, "bgr8", f, ros::Time(0)));
+  const auto rgb8 = graph->a.detect(to_msg(rgb, "rgb8", f, ros::Time(0)));
+  for (const auto& [name, a] : std::vector<std::pair<std::string, jfd3_ros::DetectionArrayConstPtr>>{
+           {"mono8", mono8}, {"mono16", mono16}, {"16UC1", u16}, {"mono16 big-endian", mono16_be},
+           {"bgr8", bgr8}, {"rgb8", rgb8}}) {
+    ASSERT_TRUE(a) << name << ": no array";
+    SCOPED_TRACE(name);
+    expect_sane_array(*a, 160, 128, 0.0f);
+  }
+  // The same pixels, however they were encoded, give the same detections.
+  expect_same_detections(*mono16, *u16, "16UC1 vs mono16");
+  expect_same_detections(*mono16, *mono16_be, "big-endian vs little-endian mono16");
+  expect_same_detections(*bgr8, *rgb8, "rgb8 vs bgr8");
+}
+
+// Publishes a bad frame on cam, waits for the diagnostics to count it with `why`, then checks
+// the detector still answers a good frame.
+void expect_rejected(Camera& cam, const std::string& status_name, const std::string& frame_id,
+                     const sensor_msgs::ImagePtr& bad, const std::string& why) {
+  const auto before = graph->diagnostics.wait_for(
+      status_name, [](const diagnostic_msgs::DiagnosticStatus&) { return true; });
+  ASSERT_FALSE(before.name.empty()) << "no diagnostics from " << status_name;
+  const double rejected = Diagnostics::number(before, "frames rejected");
+  bad->header.stamp = cam.unique_stamp();
+  cam.image_pub_.publish(bad);
+  const auto after = graph->diagnostics.wait_for(
+      status_name, [&](const diagnostic_msgs::DiagnosticStatus& s) {
+        return Diagnostics::number(s, "frames rejected") > rejected;
+      });
+  ASSERT_FALSE(after.name.empty()) << "the bad frame (" << why << ") was not counted";
+  EXPECT_NE(Diagnostics::value(after, "last error").find(why), std::string::npos)
+      << Diagnostics::value(after, "last error");
+  EXPECT_FALSE(cam.wait_for_stamp(bad->header.stamp, 0.0)) << "no array for a rejected frame";
+  const auto good = cam.detect(mono8_msg(128, 160, frame_id, ros::Time(0)));
+  EXPECT_TRUE(good) << "the detector stopped answering after: " << why;
+}
+
+TEST_F(Nodelet, BadFramesAreRejectedAndTheNodeStaysUp) {
+  const std::string status = "cam_a/detector: detector";
+  const std::string f = "cam_a_optical";
+  ASSERT_TRUE(graph->a.detect(mono8_msg(128, 160, f, ros::Time(0))));
+
+  auto yuv = mono8_msg(128, 160, f, ros::Time(0));
+  yuv->encoding = "yuv422";
+  expect_rejected(graph->a, status, f, yuv, "unsupported encoding 'yuv422'");
+
+  auto empty = mono8_msg(128, 160, f, ros::Time(0));
+  empty->width = empty->height = empty->step = 0;
+  empty->data.clear();
+  expect_rejected(graph->a, status, f, empty, "empty image");
+
+  auto mismatch = mono8_msg(128, 160, f, ros::Time(0));
+  mismatch->data.resize(mismatch->data.size() / 2);  // a truncated message
+  expect_rejected(graph->a, status, f, mismatch, "data holds");
+
+  auto short_step = mono8_msg(128, 160, f, ros::Time(0));
+  short_step->step = 100;
+  expect_rejected(graph->a, status, f, short_step, "smaller than a row");
+
+  expect_rejected(graph->a, status, f, mono8_msg(1024, 1280, f, ros::Time(0)), "max_pixels");
+
+  // Not a multiple of 32: refused where the policy is native...
+  ASSERT_TRUE(graph->c.wait_for_detector());
+  expect_rejected(graph->c, "cam_c/detector: detector", "cam_c_optical",
+                  mono8_msg(75, 100, "cam_c_optical", ros::Time(0)), "not a multiple of 32");
+  // ... and resized, with boxes back in the frame's pixels, where it is stretch (the default).
+  const auto odd = graph->a.detect(mono8_msg(75, 100, f, ros::Time(0)));
+  ASSERT_TRUE(odd);
+  expect_sane_array(*odd, 100, 75, 0.0f);
+}
+
+TEST_F(Nodelet, BearingsMatchAHandComputedRay) {
+  const double fx = 200, fy = 210, cx = 79.5, cy = 63.5;
+  graph->a.info_pub_.publish(camera_info("cam_a_optical", 160, 128, fx, fy, cx, cy));
+  // The info is cached when it arrives; the array says when it is in use.
+  jfd3_ros::DetectionArrayConstPtr a;
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(kTimeout);
+  do {
+    a = graph->a.detect(mono8_msg(128, 160, "cam_a_optical", ros::Time(0), 3));
+    ASSERT_TRUE(a);
+  } while (a->bearing_source != "target" && ros::WallTime::now() < end);
+  ASSERT_EQ(a->bearing_source, "target");
+  EXPECT_EQ(a->bearing_frame, "gimbal_base");
+  ASSERT_FALSE(a->detections.empty());
+
+  const tf2::Matrix3x3 R = parent_from_optical(30 * kDeg, -10 * kDeg);
+  for (const auto& d : a->detections) {
+    ASSERT_TRUE(d.has_bearing);
+    // Box centre (pixel centres at +0.5) -> ray through the pinhole -> gimbal frame.
+    const double u = 0.5 * (d.x_min + d.x_max) - 0.5, v = 0.5 * (d.y_min + d.y_max) - 0.5;
+    tf2::Vector3 ray((u - cx) / fx, (v - cy) / fy, 1.0);
+    const tf2::Vector3 want = (R * ray).normalized();
+    EXPECT_NEAR(d.bearing.x, want.x(), 1e-5);
+    EXPECT_NEAR(d.bearing.y, want.y(), 1e-5);
+    EXPECT_NEAR(d.bearing.z, want.z(), 1e-5);
+    EXPECT_NEAR(d.azimuth, std::atan2(want.y(), want.x()), 1e-5);
+    EXPECT_NEAR(d.elevation, std::atan2(want.z(), std::hypot(want.x(), want.y())), 1e-5);
+  }
+  // The optical axis itself would point 30 deg left, 10 deg up.
+  const tf2::Vector3 axis = R * tf2::Vector3(0, 0, 1);
+  EXPECT_NEAR(std::atan2(axis.y(), axis.x()), 30 * kDeg, 1e-9);
+  EXPECT_NEAR(std::atan2(axis.z(), std::hypot(axis.x(), axis.y())), 10 * kDeg, 1e-9);
+}
+
+TEST_F(Nodelet, MarkersCarryTheStampAndTargetFrame) {
+  std::mutex mutex;
+  std::condition_variable cv;
+  std::vector<visualization_msgs::MarkerArrayConstPtr> got;
+  ros::Subscriber sub = graph->nh.subscribe<visualization_msgs::MarkerArray>(
+      "/cam_a/markers", 10, [&](const visualization_msgs::MarkerArrayConstPtr& m) {
+        std::lock_guard<std::mutex> lock(mutex);
+        got.push_back(m);
+        cv.notify_all();
+      });
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(kTimeout);
+  while (sub.getNumPublishers() == 0 && ros::WallTime::now() < end) ros::WallDuration(0.02).sleep();
+  graph->a.info_pub_.publish(camera_info("cam_a_optical", 160, 128, 200, 210, 79.5, 63.5));
+  auto img = mono8_msg(128, 160, "cam_a_optical", ros::Time(0), 3);
+  const auto a = graph->a.detect(img);
+  ASSERT_TRUE(a);
+  visualization_msgs::MarkerArrayConstPtr mine;
+  ASSERT_TRUE(wait_until(mutex, cv, kTimeout, [&] {
+    for (const auto& m : got)
+      if (!m->markers.empty() && m->markers[0].header.stamp == img->header.stamp) mine = m;
+    return mine != nullptr;
+  })) << "no markers for the frame";
+  ASSERT_FALSE(mine->markers.empty());
+  EXPECT_EQ(mine->markers[0].action, visualization_msgs::Marker::DELETEALL);
+  size_t arrows = 0;
+  for (const auto& m : mine->markers) {
+    EXPECT_EQ(m.header.stamp, img->header.stamp);
+    if (m.type != visualization_msgs::Marker::ARROW) continue;
+    ++arrows;
+    EXPECT_EQ(m.header.frame_id, a->bearing_frame);
+    ASSERT_EQ(m.points.size(), 2u);
+    if (a->bearing_source == "target") {  // rays start at the camera
+      EXPECT_NEAR(m.points[0].x, 0.1, 1e-9);
+      EXPECT_NEAR(m.points[0].z, 0.3, 1e-9);
+    }
+    EXPECT_GT(m.lifetime.toSec(), 0.0);
+  }
+  EXPECT_EQ(arrows, a->detections.size());
+}
+
+TEST_F(Nodelet, MissingTransformFallsBackToTheCameraFrame) {
+  ASSERT_TRUE(graph->c.wait_for_detector());
+  const double fx = 150, fy = 150, cx = 79.5, cy = 63.5;
+  graph->c.info_pub_.publish(camera_info("cam_c_optical", 160, 128, fx, fy, cx, cy));
+  jfd3_ros::DetectionArrayConstPtr a;
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(kTimeout);
+  do {
+    a = graph->c.detect(mono8_msg(128, 160, "cam_c_optical", ros::Time(0), 3));
+    ASSERT_TRUE(a);
+  } while (a->bearing_source == "none" && ros::WallTime::now() < end);
+  EXPECT_EQ(a->bearing_source, "camera") << "target_frame missing_frame has no transform";
+  EXPECT_EQ(a->bearing_frame, "cam_c_optical");
+  for (const auto& d : a->detections) {
+    ASSERT_TRUE(d.has_bearing);
+    const double x = (0.5 * (d.x_min + d.x_max) - 0.5 - cx) / fx;
+    const double y = (0.5 * (d.y_min + d.y_max) - 0.5 - cy) / fy;
+    const double n = std::sqrt(x * x + y * y + 1);
+    EXPECT_NEAR(d.bearing.x, x / n, 1e-5);
+    EXPECT_NEAR(d.bearing.y, y / n, 1e-5);
+    EXPECT_NEAR(d.bearing.z, 1 / n, 1e-5);
+    EXPECT_NEAR(d.azimuth, std::atan2(-x, 1.0), 1e-5);  // optical axes mapped to body axes
+    EXPECT_NEAR(d.elevation, std::atan2(-y, std::hypot(x, 1.0)), 1e-5);
+  }
+  const auto s = graph->diagnostics.wait_for(
+      "cam_c/detector: detector", [](const diagnostic_msgs::DiagnosticStatus& st) {
+        return st.message.find("bearings in the camera frame") != std::string::npos;
+      });
+  EXPECT_FALSE(s.name.empty()) << "the diagnostics should say the bearings fell back";
+  EXPECT_EQ(s.level, diagnostic_msgs::DiagnosticStatus::WARN);
+  EXPECT_NE(Diagnostics::value(s, "bearings note").find("missing_frame"), std::string::npos);
+}
+
+TEST_F(Nodelet, LazyModeSubscribesOnlyWhileAnOutputIsUsed) {
+  Camera& l = graph->l;
+  // Loaded (its diagnostics say so) but not subscribed, as nothing listens to its outputs.
+  const auto idle = graph->diagnostics.wait_for(
+      "cam_l/detector: detector", [](const diagnostic_msgs::DiagnosticStatus&) { return true; },
+      60.0);
+  ASSERT_FALSE(idle.name.empty());
+  EXPECT_EQ(l.image_pub_.getNumSubscribers(), 0u);
+  l.subscribe_detections(graph->nh);
+  ASSERT_TRUE(l.wait_for_detector()) << "subscribing to detections should subscribe the image";
+  const auto a = l.detect(mono8_msg(128, 160, "cam_l_optical", ros::Time(0)));
+  ASSERT_TRUE(a);
+  EXPECT_EQ(a->bearing_source, "none") << "no camera_info was ever published on cam_l";
+  EXPECT_EQ(a->bearing_frame, "");
+  for (const auto& d : a->detections) EXPECT_FALSE(d.has_bearing);
+  l.unsubscribe_detections();
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(kTimeout);
+  while (l.image_pub_.getNumSubscribers() > 0 && ros::WallTime::now() < end)
+    ros::WallDuration(0.02).sleep();
+  EXPECT_EQ(l.image_pub_.getNumSubscribers(), 0u) << "the image should be dropped again";
+}
+
+TEST_F(Nodelet, DetectionImageHasTheImageHeader) {
+  std::mutex mutex;
+  std::condition_variable cv;
+  std::vector<sensor_msgs::ImageConstPtr> got;
+  ros::Subscriber sub = graph->nh.subscribe<sensor_msgs::Image>(
+      "/cam_a/detection_image", 10, [&](const sensor_msgs::ImageConstPtr& m) {
+        std::lock_guard<std::mutex> lock(mutex);
+        got.push_back(m);
+        cv.notify_all();
+      });
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(kTimeout);
+  while (sub.getNumPublishers() == 0 && ros::WallTime::now() < end) ros::WallDuration(0.02).sleep();
+  cv::Mat wide;
+  scene8(128, 160, 5).convertTo(wide, CV_16UC1, 40.0, 3000.0);
+  auto img = to_msg(wide, "mono16", "cam_a_optical", graph->a.unique_stamp());
+  ASSERT_TRUE(graph->a.detect(img));
+  sensor_msgs::ImageConstPtr mine;
+  ASSERT_TRUE(wait_until(mutex, cv, kTimeout, [&] {
+    for (const auto& m : got)
+      if (m->header.stamp == img->header.stamp) mine = m;
+    return mine != nullptr;
+  })) << "no detection_image for the frame";
+  EXPECT_EQ(mine->header.frame_id, "cam_a_optical");
+  EXPECT_EQ(mine->encoding, "bgr8");
+  EXPECT_EQ(mine->width, 160u);
+  EXPECT_EQ(mine->height, 128u);
+}
+
+TEST_F(Nodelet, DiagnosticsCarryTheLatencyFields) {
+  ASSERT_TRUE(graph->a.detect(mono8_msg(128, 160, "cam_a_optical", ros::Time(0))));
+  const auto s = graph->diagnostics.wait_for(
+      "cam_a/detector: detector", [](const diagnostic_msgs::DiagnosticStatus& st) {
+        return Diagnostics::number(st, "frames processed") > 0;
+      });
+  ASSERT_FALSE(s.name.empty()) << "no diagnostics named after the nodelet";
+  for (const char* stage : {"preprocess", "fdd", "stem_fsgm", "backbone", "encoder", "decoder",
+                            "postprocess", "processing", "queue_wait", "stamp_to_publish"}) {
+    for (const char* q : {" p50 [ms]", " p95 [ms]", " max [ms]"})
+      EXPECT_EQ(Diagnostics::value(s, stage + std::string(q)).rfind("<missing", 0),
+                std::string::npos)
+          << stage << q;
+  }
+  EXPECT_GT(Diagnostics::number(s, "processing p50 [ms]"), 0.0);
+  EXPECT_GE(Diagnostics::number(s, "processing max [ms]"), Diagnostics::number(s, "processing p95 [ms]"));
+  EXPECT_GE(Diagnostics::number(s, "processing p95 [ms]"), Diagnostics::number(s, "processing p50 [ms]"));
+  for (const char* key : {"input rate [Hz]", "output rate [Hz]", "frames dropped", "frames received",
+                          "frames rejected", "last error", "model", "model arch", "model classes",
+                          "model input size", "threads", "bearings", "image topic"})
+    EXPECT_EQ(Diagnostics::value(s, key).rfind("<missing", 0), std::string::npos) << key;
+  EXPECT_EQ(Diagnostics::value(s, "threads"), "2");
+  EXPECT_EQ(Diagnostics::value(s, "image topic"), "/cam_a/image_raw");
+  // The standard topic diagnostics: rates and the stamp delay of the output.
+  const auto out = graph->diagnostics.wait_for(
+      "cam_a/detector: detections topic status",
+      [](const diagnostic_msgs::DiagnosticStatus&) { return true; });
+  ASSERT_FALSE(out.name.empty());
+  EXPECT_EQ(Diagnostics::value(out, "Latest timestamp delay:").rfind("<missing", 0),
+            std::string::npos);
+  const auto in = graph->diagnostics.wait_for(
+      "cam_a/detector: image topic status",
+      [](const diagnostic_msgs::DiagnosticStatus&) { return true; });
+  EXPECT_FALSE(in.name.empty());
+}
+
+TEST_F(Nodelet, FramesFasterThanProcessingAreDroppedNotQueued) {
+  Camera& a = graph->a;
+  const std::string status = "cam_a/detector: detector";
+  const std::string f = "cam_a_optical";
+  const auto probe = a.detect(mono8_msg(256, 320, f, ros::Time(0)));  // prepares the size
+  ASSERT_TRUE(probe);
+  // Idle: every frame received is accounted for, and every array we got is counted.
+  auto idle = [&](const diagnostic_msgs::DiagnosticStatus& s) {
+    const double received = Diagnostics::number(s, "frames received");
+    return received == Diagnostics::number(s, "frames processed") +
+                           Diagnostics::number(s, "frames dropped") +
+                           Diagnostics::number(s, "frames rejected") &&
+           Diagnostics::number(s, "frames processed") == static_cast<double>(a.arrays().size());
+  };
+  const auto base = graph->diagnostics.wait_for(status, idle);
+  ASSERT_FALSE(base.name.empty()) << "cam_a never reported an idle state";
+
+  // 60 frames at 100 Hz: far faster than a 320x256 frame is processed here.
+  const int n = 60;
+  std::vector<sensor_msgs::ImagePtr> frames;
+  for (int i = 0; i < n; ++i) frames.push_back(mono8_msg(256, 320, f, ros::Time(0), 100 + i % 4));
+  std::set<ros::Time> sent;
+  ros::WallRate rate(100);
+  for (auto& img : frames) {
+    img->header.stamp = a.unique_stamp();
+    sent.insert(img->header.stamp);
+    a.image_pub_.publish(img);
+    rate.sleep();
+  }
+  // The newest frame is always processed: nothing replaces it.
+  const auto last = a.wait_for_stamp(frames.back()->header.stamp, 60.0);
+  ASSERT_TRUE(last) << "the last frame of the burst was never processed";
+  const auto after = graph->diagnostics.wait_for(status, [&](const diagnostic_msgs::DiagnosticStatus& s) {
+    return idle(s) &&
+           Diagnostics::number(s, "frames received") > Diagnostics::number(base, "frames received");
+  });
+  ASSERT_FALSE(after.name.empty());
+
+  std::vector<jfd3_ros::DetectionArrayConstPtr> burst;
+  for (const auto& arr : a.arrays())
+    if (sent.count(arr->header.stamp)) burst.push_back(arr);
+  auto delta = [&](const char* key) {
+    return Diagnostics::number(after, key) - Diagnostics::number(base, key);
+  };
+  const double received = delta("frames received"), processed = delta("frames processed"),
+               dropped = delta("frames dropped");
+  std::printf("burst of %d frames at 100 Hz: %.0f received, %.0f processed, %.0f dropped\n", n,
+              received, processed, dropped);
+  EXPECT_EQ(processed, static_cast<double>(burst.size()));
+  EXPECT_EQ(received, processed + dropped) << "every frame is processed or counted as dropped";
+  EXPECT_LE(received, n);
+  EXPECT_GE(received, n * 0.8) << "the callback should take nearly every frame";
+  EXPECT_GT(dropped, 0);
+  EXPECT_LT(processed, n / 2.0);
+  EXPECT_EQ(last->frames_dropped - probe->frames_dropped, static_cast<uint32_t>(dropped));
+  // Not queued: no frame waited longer than about one processing time in the slot.
+  float max_processing = 0;
+  for (const auto& arr : burst) max_processing = std::max(max_processing, arr->processing_ms);
+  for (const auto& arr : burst)
+    EXPECT_LT(arr->queue_wait_ms, 2.0f * max_processing + 50.0f) << "a frame sat in a queue";
+}
+
+TEST_F(Nodelet, DynamicReconfigureRefusesOutOfRangeValues) {
+  const std::string service = "/cam_a/detector/set_parameters";
+  ASSERT_TRUE(ros::service::waitForService(service, ros::Duration(kTimeout)));
+  auto set = [&](const std::string& name, double value) {
+    dynamic_reconfigure::Reconfigure srv;
+    dynamic_reconfigure::DoubleParameter p;
+    p.name = name;
+    p.value = value;
+    srv.request.config.doubles.push_back(p);
+    EXPECT_TRUE(ros::service::call(service, srv));
+    for (const auto& d : srv.response.config.doubles)
+      if (d.name == name) return d.value;
+    return std::nan("");
+  };
+  EXPECT_EQ(set("score_threshold", 1.5), 0.0) << "out of range: the previous value stays";
+  EXPECT_EQ(set("score_threshold", -0.2), 0.0);
+  EXPECT_EQ(set("stretch_low_percent", 99.95), 1.0) << "low must stay below high (99.9)";
+  EXPECT_NEAR(set("score_threshold", 0.999), 0.999, 1e-12);
+  const auto a = graph->a.detect(mono8_msg(128, 160, "cam_a_optical", ros::Time(0)));
+  ASSERT_TRUE(a);
+  for (const auto& d : a->detections) EXPECT_GE(d.score, 0.999f) << "the new threshold applies";
+  EXPECT_EQ(set("score_threshold", 0.0), 0.0);
+  const auto b = graph->a.detect(mono8_msg(128, 160, "cam_a_optical", ros::Time(0)));
+  ASSERT_TRUE(b);
+  EXPECT_FALSE(b->detections.empty());
+}
+
+TEST_F(Nodelet, MissingModelIsAnErrorDiagnosticNotACrash) {
+  const auto s = graph->diagnostics.wait_for(
+      "cam_x/detector: detector", [](const diagnostic_msgs::DiagnosticStatus&) { return true; },
+      60.0);
+  ASSERT_FALSE(s.name.empty()) << "the nodelet without a model should still report";
+  EXPECT_EQ(s.level, diagnostic_msgs::DiagnosticStatus::ERROR);
+  EXPECT_NE(s.message.find("model not loaded"), std::string::npos) << s.message;
+  EXPECT_EQ(Diagnostics::value(s, "model"), "/nonexistent/jfd3_missing.safetensors");
+  EXPECT_NE(Diagnostics::value(s, "last error").find("jfd3_missing"), std::string::npos)
+      << "the reason names the file: " << Diagnostics::value(s, "last error");
+  EXPECT_EQ(graph->x.image_pub_.getNumSubscribers(), 0u) << "no model, no subscription";
+  // The manager and its other nodelets are unaffected.
+  EXPECT_TRUE(graph->a.detect(mono8_msg(128, 160, "cam_a_optical", ros::Time(0))));
+}
+
+// ----- detector_node.test --------------------------------------------------------------------
+
+TEST(Node, RunsStandaloneAndPublishes) {
+  ros::NodeHandle nh;
+  Diagnostics diagnostics(nh);
+  Camera cam(nh, "/cam_n");
+  ASSERT_TRUE(cam.wait_for_detector()) << "the detector executable never subscribed";
+  auto img = mono8_msg(128, 160, "cam_n_optical", ros::Time(0));
+  const auto a = cam.detect(img);
+  ASSERT_TRUE(a);
+  EXPECT_EQ(a->header.stamp, img->header.stamp);
+  EXPECT_EQ(a->header.frame_id, "cam_n_optical");
+  expect_sane_array(*a, 160, 128, 0.0f);
+  const auto s = diagnostics.wait_for("cam_n/detector: detector",
+                                      [](const diagnostic_msgs::DiagnosticStatus& st) {
+                                        return Diagnostics::number(st, "frames processed") > 0;
+                                      });
+  EXPECT_FALSE(s.name.empty()) << "diagnostics are named after the node";
+}
+
+// ----- bag.test --------------------------------------------------------------------------------
+
+TEST(Bag, LaunchPlaysTheBagThroughTheDetector) {
+  ros::NodeHandle nh;
+  bool sim = false;
+  ASSERT_TRUE(nh.getParam("/use_sim_time", sim));
+  EXPECT_TRUE(sim) << "bag.launch sets /use_sim_time";
+  std::mutex mutex;
+  std::condition_variable cv;
+  std::vector<jfd3_ros::DetectionArrayConstPtr> arrays;
+  std::vector<ros::Time> image_stamps;
+  ros::WallTime last_array;
+  ros::Subscriber det = nh.subscribe<jfd3_ros::DetectionArray>(
+      "/camera/detections", 100, [&](const jfd3_ros::DetectionArrayConstPtr& m) {
+        std::lock_guard<std::mutex> lock(mutex);
+        arrays.push_back(m);
+        last_array = ros::WallTime::now();
+        cv.notify_all();
+      });
+  ros::Subscriber img = nh.subscribe<sensor_msgs::Image>(
+      "/camera/image_raw", 100, [&](const sensor_msgs::ImageConstPtr& m) {
+        std::lock_guard<std::mutex> lock(mutex);
+        image_stamps.push_back(m->header.stamp);
+      });
+  // The bag: 12 mono16 frames at 4 Hz from t = 1600000000 s (CMakeLists.txt).
+  const int frames = 12;
+  const ros::Time t0(1600000000.0), t_last = t0 + ros::Duration((frames - 1) / 4.0);
+  ASSERT_TRUE(wait_until(mutex, cv, 120.0, [&] {
+    return !arrays.empty() && arrays.back()->header.stamp == t_last;
+  })) << "the bag's last frame never came out of the detector";
+  std::lock_guard<std::mutex> lock(mutex);
+  EXPECT_GE(arrays.size(), static_cast<size_t>(frames / 2));
+  for (const auto& a : arrays) {
+    const double k = (a->header.stamp - t0).toSec() * 4.0;
+    EXPECT_NEAR(k, std::round(k), 1e-6) << "stamps are the bag's image stamps";
+    EXPECT_EQ(a->header.frame_id, "camera_optical_frame");
+    EXPECT_EQ(a->image_width, 320u);
+    EXPECT_EQ(a->image_height, 256u);
+    EXPECT_EQ(a->bearing_source, "target") << "the bag carries camera_info and /tf_static";
+    EXPECT_EQ(a->bearing_frame, "base_link");
+    // On the bag's clock the latency is small and positive.
+    EXPECT_GE(a->stamp_to_publish_ms, 0.0f);
+    EXPECT_LT(a->stamp_to_publish_ms, 5000.0f);
+    for (const auto& d : a->detections) EXPECT_TRUE(d.has_bearing);
+  }
+  // The gimbal of the bag looks 30 deg left: every bearing is left of base_link's x axis.
+  size_t dets = 0;
+  for (const auto& a : arrays)
+    for (const auto& d : a->detections) {
+      EXPECT_GT(d.azimuth, 0.0f);
+      ++dets;
+    }
+  EXPECT_GT(dets, 0u);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  testing::InitGoogleTest(&argc, argv);
+  ros::init(argc, argv, "test_ros_detector");
+  ros::NodeHandle nh;  // keeps the node alive across tests
+  ros::AsyncSpinner spinner(2);
+  spinner.start();
+  const int rc = RUN_ALL_TESTS();
+  spinner.stop();
+  ros::shutdown();
+  return rc;
+}
