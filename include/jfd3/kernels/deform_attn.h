@@ -1,11 +1,10 @@
 // Multi-scale deformable attention sampling of the D-FINE decoder (jfd3_spec.md §2.6.2 step 3),
 // `grid_sample` form (bilinear, zero padding, align_corners = False; §2.0):
 //
-//   α[h, :]  = softmax over all P points of both levels of logits[h, :]        one per head
-//   ℓ[h, p]  = r.xy + Δ[h, p] · (1/P_l) · r.wh · offset_scale                   P_l: points of p's
-//   level px = ℓ.x·w_l − 0.5,  py = ℓ.y·h_l − 0.5                                     pixel of
-//   level l out[q, h·hd + c] = Σ_p α[h, p] · bilinear(M_l, px, py)[h·hd + c]            taps
-//   outside give 0
+//   α[h, :] = softmax(logits[h, :])           one soft-max over all P points of both levels
+//   ℓ[h, p] = r.xy + Δ[h, p] · (1/P_l) · r.wh · offset_scale      P_l: points on p's level l
+//   px = ℓ.x·w_l − 0.5,  py = ℓ.y·h_l − 0.5                       pixel on level l
+//   out[q, h·hd + c] = Σ_p α[h, p] · bilinear(M_l, px, py)[h·hd + c]    taps outside give 0
 //
 // The value is the memory itself (no value projection): M [T, D] is token-major, level l's pixel
 // (y, x) is row start_l + y·w_l + x, and head h reads columns h·hd … h·hd + hd − 1 of that row.

@@ -4,8 +4,8 @@
 //
 // linear() runs single-threaded Eigen GEMMs per block of tokens (the pool splits T), tiled so that
 // Eigen packs its operands on the stack, and applies bias + activation to the block while it is
-// still in cache. linear_ref is the plain loop of the
-// formula, kept compiled for tests. Neither allocates.
+// still in cache. linear_ref is the plain loop of the formula, kept compiled for tests. Neither
+// allocates.
 #pragma once
 
 #include <cstdint>

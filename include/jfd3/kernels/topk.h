@@ -1,7 +1,7 @@
 // Top-k selection: the indices of the k largest of n values, in descending order of value, ties
 // broken by the lower index (a strict total order, so the result is unique; NaN ranks below every
-// number). Used by the decoder's query selection (jfd3_spec.md §2.6.1 step 5) and the
-// post-processor (§2.7).
+// number). Used by the decoder's query selection (jfd3_spec.md §2.6.1 step 5); the post-processor
+// (§2.7) ranks its detections by the same order.
 //
 // topk() is allocation-free: the caller provides `scratch` with room for n indices. It runs a
 // partial sort (std::nth_element, then std::sort of the k kept). topk_ref is the plain O(n·k)

@@ -8,17 +8,18 @@
 //   L = enc_score_head(O)                                          [T, C]    "dec.enc_logits"
 //   idx = top-Q of max_c L                                         [Q]       "dec.topk_idx"
 //   t = O[idx]; r⁰ = σ(enc_bbox_head(t) + anchor_logit[idx])      [Q, 128], [Q, 4]
-// Layer i = 0, 1, 2 (§2.6.2), then FDR (§2.6.3):
+// Layer i = 0, 1, 2 (§2.6.2), then FDR (§2.6.3); traced as "dec.layer{i}.t / .corners / .box":
 //   qpos = clamp(query_pos_head(r), ±10)
 //   t = norm1(t + MHA(t + qpos, t + qpos, t))
 //   ca = deform_attn(M, r, [sampling_offsets ‖ attention_weights](t + qpos))
 //   γ = σ(gate([t, ca])); t = gateway.norm(γ₁ ⊙ t + γ₂ ⊙ ca)
-//   t = norm3(clamp(t + linear2(act(linear1(t))), ±65504)) "dec.layer{i}.t" i = 0: r_init =
-//   σ(pre_bbox_head(t) + logit_eps(r⁰))                              "dec.r_init" corners =
-//   dec_bbox_head.i(t + t_prev) + corners_prev           [Q, 132]  "dec.layer{i}.corners" d_e = Σ_n
-//   softmax(corners[33e : 33e + 33])_n · W(n); box = distance2bbox(r_init, d)  ".box" i = 2: logits
-//   = dec_score_head.2(t) + LQE(corners)             [Q, C]    "dec.logits" otherwise r = box,
-//   t_prev = t, corners_prev = corners.
+//   t = norm3(clamp(t + linear2(act(linear1(t))), ±65504))
+//   i = 0: r_init = σ(pre_bbox_head(t) + logit_eps(r⁰))                  "dec.r_init"
+//   corners = dec_bbox_head.i(t + t_prev) + corners_prev                 [Q, 132]
+//   d_e = Σ_n softmax(corners[33e : 33e + 33])_n · W(n)                   e = l, t, r, b
+//   box = distance2bbox(r_init, d)                                       [Q, 4]
+//   i = 2: logits = dec_score_head.2(t) + LQE(corners)                   [Q, C]  "dec.logits"
+//   otherwise r = box, t_prev = t, corners_prev = corners.
 #include "jfd3/modules/dfine_decoder.h"
 
 #include <Eigen/Core>
