@@ -7,10 +7,17 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 option(JFD3_WERROR "Treat compiler warnings as errors (CI turns this on)" OFF)
-# The engine is built from source on the machine that runs it (a gimbal computer), so by default
-# it uses every vector extension that CPU has (Eigen then runs AVX2/AVX-512 instead of SSE2).
-# Set JFD3_MARCH="" (or e.g. "x86-64-v3") for a binary that must run on other CPUs.
-set(JFD3_MARCH "native" CACHE STRING "-march= value for the engine (empty: compiler default)")
+# Vector extensions for the engine: on x86-64 the v3 level (AVX2 + FMA, every x86 CPU since
+# 2015), which Eigen then uses instead of SSE2. Not AVX-512: on this project's Zen 4 machines it
+# brings no FMA throughput over AVX2 (perf_notes.md), and GCC 12's AVX-512 headers trip
+# -Wmaybe-uninitialized (a compiler bug). Elsewhere (aarch64 gimbal computers) the host's own.
+# Set JFD3_MARCH="" for the compiler default, or any -march value.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+  set(JFD3_MARCH_DEFAULT "x86-64-v3")
+else()
+  set(JFD3_MARCH_DEFAULT "native")
+endif()
+set(JFD3_MARCH "${JFD3_MARCH_DEFAULT}" CACHE STRING "-march= value for the engine")
 if(JFD3_MARCH)
   add_compile_options(-march=${JFD3_MARCH})
 endif()
@@ -65,8 +72,16 @@ catkin_package(
 file(GLOB_RECURSE JFD3_CORE_SOURCES CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/src/core/*.cpp)
 list(FILTER JFD3_CORE_SOURCES EXCLUDE REGEX "/src/core/data/")
 add_library(jfd3_core ${JFD3_CORE_SOURCES})
-target_include_directories(jfd3_core PUBLIC include ${EIGEN3_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
+target_include_directories(jfd3_core PUBLIC include)
+# Third-party headers are SYSTEM: their warnings (Eigen's AVX code has some) are not ours.
+target_include_directories(jfd3_core SYSTEM PUBLIC ${EIGEN3_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(jfd3_core PUBLIC ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
+# Eigen's GEMM takes its packing buffers from the stack up to this many bytes, from the heap
+# above. The kernels tile their products to stay under it (no heap allocation in the frame loop);
+# 512 KiB instead of Eigen's 128 KiB keeps the tiles large enough to be efficient, and is far
+# below the 8 MiB stacks of Linux threads. PUBLIC: every unit that instantiates Eigen's templates
+# must agree on it.
+target_compile_definitions(jfd3_core PUBLIC EIGEN_STACK_ALLOCATION_LIMIT=524288)
 target_compile_options(jfd3_core PRIVATE ${JFD3_WARNINGS})
 
 # >>> data/eval (issue 5)
@@ -107,6 +122,21 @@ install(TARGETS jfd3_data jfd3_blur_dataset jfd3_blur jfd3_eval
 # ---------------------------------------------------------------------------------------------
 # Command-line tools (src/tools/, one file each)
 # ---------------------------------------------------------------------------------------------
+# jfd3_detect (images, folders, videos, COCO ground truth -> COCO results) and jfd3_bench (the
+# engine against PyTorch and ONNX Runtime). The default model is the shipped one.
+set(JFD3_DEFAULT_MODEL ${PROJECT_SOURCE_DIR}/models/jfd3_n.safetensors)
+foreach(tool jfd3_detect jfd3_bench)
+  add_executable(${tool} src/tools/${tool}.cpp)
+  target_link_libraries(${tool} jfd3_core jfd3_data)
+  target_compile_definitions(${tool} PRIVATE JFD3_DEFAULT_MODEL="${JFD3_DEFAULT_MODEL}"
+                                             JFD3_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  target_compile_options(${tool} PRIVATE ${JFD3_WARNINGS})
+endforeach()
+install(TARGETS jfd3_core jfd3_detect jfd3_bench
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+
 
 # >>> ros interface (issue 4)
 # ROS interface (src/ros/, docs/ros.md). jfd3_ros_support holds what is testable without a ROS
@@ -279,8 +309,4 @@ if(CATKIN_ENABLE_TESTING)
   add_dependencies(test_messages_roundtrip ${${PROJECT_NAME}_EXPORTED_TARGETS})
 endif()
 
-install(TARGETS jfd3_core
-  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
-  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
-  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY include/jfd3/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION}/jfd3)

@@ -59,6 +59,29 @@ void apply_epilogue(const Epilogue& epi, float bias, float* y, int64_t n) {
   for (int64_t k = 0; k < n; ++k) y[k] = epi(y[k] + bias);
 }
 
+// Y[m, n] = W[m, k] · X[k, n] (row-major, with row strides), then the epilogue per row.
+//
+// Eigen's GEMM packs at most m·k floats of W and k·n of X, on the stack up to
+// EIGEN_STACK_ALLOCATION_LIMIT bytes and on the heap above it. Tiles that keep both within the
+// limit keep the frame loop free of heap allocations (the limit is raised for jfd3_core in
+// CMakeLists.txt so that the tiles stay large enough for Eigen to be efficient).
+void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_stride,
+                int64_t n, float* y, int64_t y_stride, const float* bias, const Epilogue& epi) {
+  constexpr int64_t kMaxPacked = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float);
+  const int64_t tile = std::max<int64_t>(1, kMaxPacked / k);
+  for (int64_t c0 = 0; c0 < n; c0 += tile) {
+    const int64_t cols = std::min(tile, n - c0);
+    ConstRowMap X(x + c0, k, cols, Eigen::OuterStride<>(x_stride));
+    for (int64_t r0 = 0; r0 < m; r0 += tile) {
+      const int64_t rows = std::min(tile, m - r0);
+      ConstRowMap W(w + r0 * k, rows, k, Eigen::OuterStride<>(k));
+      RowMap Y(y + r0 * y_stride + c0, rows, cols, Eigen::OuterStride<>(y_stride));
+      Y.noalias() = W * X;
+      for (int64_t o = 0; o < rows; ++o) apply_epilogue(epi, bias[r0 + o], &Y(o, 0), cols);
+    }
+  }
+}
+
 }  // namespace
 
 void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p,
@@ -167,12 +190,8 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
     case Algo::kGemm1x1: {
       // Y[Cout, HW] = W[Cout, Cin] · X[Cin, HW], split over column blocks.
       pool.parallel_for(hw, [&](int64_t begin, int64_t end) {
-        const int64_t n = end - begin;
-        ConstRowMap W(wt, g.cout, g.cin, Eigen::OuterStride<>(g.cin));
-        ConstRowMap X(x.data() + begin, g.cin, n, Eigen::OuterStride<>(hw));
-        RowMap Y(y.data() + begin, g.cout, n, Eigen::OuterStride<>(hw));
-        Y.noalias() = W * X;
-        for (int64_t o = 0; o < g.cout; ++o) apply_epilogue(epi_, bias[o], &Y(o, 0), n);
+        gemm_tiled(wt, g.cout, g.cin, x.data() + begin, hw, end - begin, y.data() + begin, hw,
+                   bias, epi_);
       }, 64);
       return;
     }
@@ -180,29 +199,28 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       const int64_t k = cin_g * g.kh * g.kw;
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
         pool.parallel_for(hw, [&](int64_t begin, int64_t end) {
-          const int64_t n = end - begin;
-          // im2col of this column block: row (c, a, b), column output pixel.
+          // im2col of this column block: row (c, a, b), column = output pixel q = i·wo + j,
+          // walked row by row so the inner loop has no division.
           for (int64_t c = 0; c < cin_g; ++c) {
             const float* xc = x.data() + (grp * cin_g + c) * g.h * g.w;
             for (int64_t a = 0; a < g.kh; ++a) {
               for (int64_t b = 0; b < g.kw; ++b) {
                 float* dst = col_.data() + ((c * g.kh + a) * g.kw + b) * hw;
-                for (int64_t q = begin; q < end; ++q) {
-                  const int64_t i = q / g.wo, j = q % g.wo;
+                for (int64_t q = begin; q < end;) {
+                  const int64_t i = q / g.wo, j0 = q % g.wo;
+                  const int64_t j1 = std::min(g.wo, j0 + (end - q));
                   const int64_t r = i * p_.stride_h - p_.pad_top + a * p_.dilation;
-                  const int64_t s = j * p_.stride_w - p_.pad_left + b * p_.dilation;
-                  dst[q] = (r >= 0 && r < g.h && s >= 0 && s < g.w) ? xc[r * g.w + s] : 0.0f;
+                  const bool row_in = r >= 0 && r < g.h;
+                  for (int64_t j = j0; j < j1; ++j, ++q) {
+                    const int64_t s = j * p_.stride_w - p_.pad_left + b * p_.dilation;
+                    dst[q] = (row_in && s >= 0 && s < g.w) ? xc[r * g.w + s] : 0.0f;
+                  }
                 }
               }
             }
           }
-          ConstRowMap W(wt + grp * cout_g * k, cout_g, k, Eigen::OuterStride<>(k));
-          ConstRowMap X(col_.data() + begin, k, n, Eigen::OuterStride<>(hw));
-          RowMap Y(y.data() + grp * cout_g * hw + begin, cout_g, n, Eigen::OuterStride<>(hw));
-          Y.noalias() = W * X;
-          for (int64_t o = 0; o < cout_g; ++o) {
-            apply_epilogue(epi_, bias[grp * cout_g + o], &Y(o, 0), n);
-          }
+          gemm_tiled(wt + grp * cout_g * k, cout_g, k, col_.data() + begin, hw, end - begin,
+                     y.data() + grp * cout_g * hw + begin, hw, bias + grp * cout_g, epi_);
         }, 64);
       }
       return;

@@ -1,0 +1,255 @@
+// jfd3_bench: per-stage and end-to-end latency of the engine, side by side with PyTorch CPU and
+// ONNX Runtime CPU on the same weights and input, in one run (this machine is noisy: compare
+// ratios measured together, never numbers from different runs).
+//
+//   jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--runs N] [--warmup N]
+//              [--json OUT] [--no-peers]
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "jfd3/data/cli.h"
+#include "jfd3/data/json_io.h"
+#include "jfd3/detector.h"
+#include "jfd3/error.h"
+
+namespace fs = std::filesystem;
+using jfd3::data::ArgCursor;
+using jfd3::data::UsageError;
+
+namespace {
+
+const char* kUsage =
+    "usage: jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--runs N] [--warmup N]\n"
+    "                  [--json OUT] [--no-peers]\n"
+    "defaults: sizes 512x640 and 640x640, threads 1 and 2, 30 runs after 3 warm-up runs.\n"
+    "Peers (PyTorch via /usr/bin/python3, ONNX Runtime via node + scripts/install_ort.sh) run on\n"
+    "the same weights and the same input tensor.\n";
+
+struct Stats {
+  double min = 0, median = 0;
+};
+
+Stats stats(std::vector<double> v) {
+  Stats s;
+  if (v.empty()) return s;
+  std::sort(v.begin(), v.end());
+  s.min = v.front();
+  s.median = v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+  return s;
+}
+
+double peak_rss_mb() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_maxrss / 1024.0;  // kB on Linux
+}
+
+// Runs a shell command and returns its stdout's last line parsed as JSON (null on failure).
+nlohmann::json run_json(const std::string& cmd) {
+  std::unique_ptr<FILE, int (*)(FILE*)> pipe(popen(cmd.c_str(), "r"), pclose);
+  if (!pipe) return nullptr;
+  std::string out, line;
+  std::array<char, 4096> buf{};
+  while (fgets(buf.data(), buf.size(), pipe.get())) out += buf.data();
+  const auto nl = out.find_last_of('\n', out.size() >= 2 ? out.size() - 2 : 0);
+  line = nl == std::string::npos ? out : out.substr(nl + 1);
+  try {
+    return nlohmann::json::parse(line);
+  } catch (const nlohmann::json::exception&) {
+    std::cerr << "jfd3_bench: peer command failed: " << cmd << "\n" << out << "\n";
+    return nullptr;
+  }
+}
+
+std::string shell_quote(const std::string& s) {
+  std::string q = "'";
+  for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return q + "'";
+}
+
+struct Config {
+  int h, w, threads;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string model = JFD3_DEFAULT_MODEL, json_out;
+  std::vector<std::pair<int, int>> sizes;
+  std::vector<int> thread_counts;
+  int runs = 30, warmup = 3;
+  bool peers = true;
+  try {
+    ArgCursor args(argc, argv);
+    while (!args.done()) {
+      const std::string a = args.take();
+      if (a == "--model") model = args.value(a);
+      else if (a == "--json") json_out = args.value(a);
+      else if (a == "--runs") runs = static_cast<int>(args.integer(a));
+      else if (a == "--warmup") warmup = static_cast<int>(args.integer(a));
+      else if (a == "--threads") thread_counts.push_back(static_cast<int>(args.integer(a)));
+      else if (a == "--no-peers") peers = false;
+      else if (a == "--size") {
+        const std::string v = args.value(a);
+        int h = 0, w = 0;
+        if (std::sscanf(v.c_str(), "%dx%d", &h, &w) != 2 || h <= 0 || w <= 0 || h % 32 || w % 32) {
+          throw UsageError{"--size: expected HxW, multiples of 32, got '" + v + "'"};
+        }
+        sizes.emplace_back(h, w);
+      } else if (a == "-h" || a == "--help") {
+        std::cout << kUsage;
+        return 0;
+      } else {
+        throw UsageError{"unknown argument '" + a + "'"};
+      }
+    }
+    if (runs < 1 || warmup < 0) throw UsageError{"--runs >= 1, --warmup >= 0"};
+  } catch (const UsageError& e) {
+    std::cerr << "jfd3_bench: " << e.message << "\n" << kUsage;
+    return 2;
+  }
+  if (sizes.empty()) sizes = {{512, 640}, {640, 640}};
+  if (thread_counts.empty()) thread_counts = {1, 2};
+  const std::string src = JFD3_SOURCE_DIR;
+  const fs::path tmp = fs::temp_directory_path() / ("jfd3_bench_" + std::to_string(getpid()));
+  fs::create_directories(tmp);
+
+  nlohmann::json report = {{"model", model}, {"runs", runs}, {"warmup", warmup}, {"configs", {}}};
+  std::printf("jfd3_bench: %s, %d runs after %d warm-up, load %s\n", model.c_str(), runs, warmup,
+              [] {
+                std::ifstream f("/proc/loadavg");
+                std::string s;
+                std::getline(f, s);
+                return s;
+              }().c_str());
+  std::printf("%-9s %3s | %7s %7s %7s %7s %7s %7s %7s | %8s %8s | %8s %8s | %6s %6s\n", "size",
+              "thr", "pre", "fdd", "stem+g", "backbn", "enc", "dec", "post", "jfd3 med", "min",
+              "ort med", "torch", "/ort", "/torch");
+  try {
+    const cv::Mat sample = cv::imread(src + "/test/fixtures/IR_DRONE_025_f100.png",
+                                      cv::IMREAD_GRAYSCALE);
+    if (sample.empty()) throw jfd3::Error(src + "/test/fixtures", "bench sample frame missing");
+    for (int threads : thread_counts) {
+      jfd3::DetectorOptions opt;
+      opt.model_path = model;
+      opt.threads = threads;
+      jfd3::Detector det(opt);
+      for (const auto& [h, w] : sizes) {
+        cv::Mat frame;
+        cv::resize(sample, frame, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
+        jfd3::DetectionResult r;
+        std::vector<double> total, st[7];
+        for (int i = 0; i < warmup + runs; ++i) {
+          const auto t0 = std::chrono::steady_clock::now();
+          det.detect(frame, r);
+          const double ms =
+              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+          if (i < warmup) continue;
+          total.push_back(ms);
+          const jfd3::StageTimes& t = r.times;
+          const double v[7] = {t.preprocess, t.fdd, t.stem_fsgm, t.backbone, t.encoder, t.decoder,
+                               t.postprocess};
+          for (int k = 0; k < 7; ++k) st[k].push_back(v[k]);
+        }
+        const Stats e2e = stats(total);
+        nlohmann::json cfg = {{"size", {h, w}}, {"threads", threads},
+                              {"jfd3_median_ms", e2e.median}, {"jfd3_min_ms", e2e.min}};
+        const char* names[7] = {"preprocess", "fdd", "stem_fsgm", "backbone", "encoder", "decoder",
+                                "postprocess"};
+        double med[7];
+        for (int k = 0; k < 7; ++k) {
+          med[k] = stats(st[k]).median;
+          cfg["stages_median_ms"][names[k]] = med[k];
+        }
+        cfg["fps"] = 1000.0 / e2e.median;
+        cfg["top_scores"] = nlohmann::json::array();
+        for (std::size_t k = 0; k < std::min<std::size_t>(5, r.detections.size()); ++k) {
+          cfg["top_scores"].push_back(r.detections[k].score);
+        }
+        double ort = 0, torch = 0;
+        if (peers) {
+          // The exact model input the engine saw, for both peers.
+          jfd3::Preprocessor pre;
+          jfd3::Tensor x;
+          pre.run(frame, x);
+          const fs::path in = tmp / ("in_" + std::to_string(h) + "x" + std::to_string(w) + ".f32");
+          std::ofstream(in, std::ios::binary)
+              .write(reinterpret_cast<const char*>(x.data()), x.numel() * sizeof(float));
+          const fs::path onnx = tmp / ("model_" + std::to_string(h) + "x" + std::to_string(w) + ".onnx");
+          const std::string size = std::to_string(h) + "x" + std::to_string(w);
+          const nlohmann::json t = run_json(
+              "cd " + shell_quote(src + "/training") + " && /usr/bin/python3 -m jfd3.bench_torch --model " +
+              shell_quote(fs::absolute(model).string()) + " --size " + size + " --threads " +
+              std::to_string(threads) + " --runs " + std::to_string(runs) + " --warmup " +
+              std::to_string(warmup) + " --input " + shell_quote(in.string()) +
+              (fs::exists(onnx) ? "" : " --onnx " + shell_quote(onnx.string())) + " 2>/dev/null");
+          if (!t.is_null()) {
+            torch = t["median_ms"].get<double>();
+            cfg["torch_median_ms"] = torch;
+            cfg["torch_min_ms"] = t["min_ms"];
+            cfg["torch_top_scores"] = t["scores"];
+            report["params"] = t["params"];
+            report["gflops"][size] = 2.0 * t["gmacs"].get<double>();
+          }
+          if (fs::exists(onnx)) {
+            const nlohmann::json o = run_json(
+                "node " + shell_quote(src + "/scripts/ort_bench.js") + " " + shell_quote(onnx.string()) +
+                " " + std::to_string(h) + " " + std::to_string(w) + " " + std::to_string(threads) +
+                " " + std::to_string(runs) + " " + std::to_string(warmup) + " " +
+                shell_quote(in.string()));
+            if (!o.is_null()) {
+              ort = o["median_ms"].get<double>();
+              cfg["ort_median_ms"] = ort;
+              cfg["ort_min_ms"] = o["min_ms"];
+              cfg["ort_top_scores"] = o["scores"];
+            }
+          }
+          if (ort > 0) cfg["ratio_vs_ort"] = e2e.median / ort;
+          if (torch > 0) cfg["ratio_vs_torch"] = e2e.median / torch;
+        }
+        std::printf("%4dx%-4d %3d | %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f | %8.2f %8.2f | %8.2f %8.2f | %6.2f %6.2f\n",
+                    h, w, threads, med[0], med[1], med[2], med[3], med[4], med[5], med[6], e2e.median,
+                    e2e.min, ort, torch, ort > 0 ? e2e.median / ort : 0.0,
+                    torch > 0 ? e2e.median / torch : 0.0);
+        std::fflush(stdout);
+        report["configs"].push_back(cfg);
+        if (h == 512 && w == 640 && threads == 2) {  // the headline configuration of the issues
+          report["jfd3_median_ms"] = e2e.median;
+          if (ort > 0) report["ort_median_ms"] = ort;
+          if (torch > 0) report["torch_median_ms"] = torch;
+          report["stages_median_ms"] = cfg["stages_median_ms"];
+        }
+      }
+    }
+  } catch (const jfd3::Error& e) {
+    std::cerr << "jfd3_bench: " << e.what() << "\n";
+    fs::remove_all(tmp);
+    return 1;
+  }
+  fs::remove_all(tmp);
+  report["peak_rss_mb"] = peak_rss_mb();
+  std::printf("peak RSS %.1f MB (this process: the engine only; peers run in their own)\n",
+              peak_rss_mb());
+  if (report.contains("params")) {
+    std::printf("params %.3f M (inference path)", report["params"].get<double>() / 1e6);
+    for (auto& [size, g] : report["gflops"].items()) std::printf(", %s %.2f GFLOPs", size.c_str(), g.get<double>());
+    std::printf("\n");
+  }
+  if (!json_out.empty()) jfd3::data::write_json_atomic(json_out, report, 1);
+  return 0;
+}
