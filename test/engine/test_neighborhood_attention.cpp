@@ -112,8 +112,11 @@ struct Case {
 };
 
 TEST(NeighborhoodAttention, FastMatchesReference) {
+  // Maps under 20×20 (every window touches a border), then wider rows whose interior takes the
+  // register-block path (16 columns; exactly one block, and blocks with an overlapping tail).
   const Case cases[] = {{5, 4, 2, 9, 13}, {7, 4, 2, 13, 19}, {7, 4, 2, 7, 7},   {5, 2, 3, 5, 11},
-                        {3, 3, 1, 8, 4},  {7, 1, 2, 19, 8},  {5, 4, 2, 16, 12}, {1, 2, 2, 3, 4}};
+                        {3, 3, 1, 8, 4},  {7, 1, 2, 19, 8},  {5, 4, 2, 16, 12}, {1, 2, 2, 3, 4},
+                        {3, 1, 1, 3, 18}, {5, 2, 2, 6, 23},  {7, 4, 2, 9, 40},  {7, 2, 1, 8, 57}};
   std::mt19937 rng(7767517);
   for (const Case& c : cases) {
     const int64_t kk = c.k * c.k, span = 2 * c.k - 1;

@@ -9,6 +9,9 @@
 // row/column bands, the neighbourhood-attention windows and RPB gathers are per-size tables built
 // in prepare(). Trace names: "fsgm.hf" (HPF output on 16 channels), "fsgm.key_map", "fsgm.q",
 // "fsgm.k", "fsgm.attn", "fsgm.lepe", "backbone.fsgm", "backbone.guide_out".
+// The filter runs the official hard mask at σ(frm.HPF.cutoff). (The HPF kernel also implements the
+// metadata's "soft" mode, but Weights does not expose the file's metadata, so it is not selectable
+// here yet.) forward() uses per-size scratch inside the object: one call at a time per instance.
 #pragma once
 
 #include <memory>

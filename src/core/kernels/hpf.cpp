@@ -45,13 +45,19 @@ float fftfreq(int64_t n, int64_t k) {
   return static_cast<float>(kk) * static_cast<float>(1.0 / static_cast<double>(n));
 }
 
+// sqrt(fx² + fy²) rounded as torch does it: each square rounded to float, then the sum, then the
+// root. The squares are stored through volatile so that the compiler cannot contract
+// fx·fx + fy·fy into one fused multiply-add (GCC does with -march=x86-64-v3), which rounds once
+// less and moves some radii by an ulp (and can move bins across the threshold). Prepare-time only.
+static float radius_of(float fy, float fx) {
+  const volatile float sy = fy * fy;
+  const volatile float sx = fx * fx;
+  return std::sqrt(sx + sy);
+}
+
 void frequency_radius(int64_t h, int64_t w, TensorView r) {
   for (int64_t ky = 0; ky < h; ++ky) {
-    const float fy = fftfreq(h, ky);
-    for (int64_t kx = 0; kx < w; ++kx) {
-      const float fx = fftfreq(w, kx);
-      r[ky * w + kx] = std::sqrt(fx * fx + fy * fy);
-    }
+    for (int64_t kx = 0; kx < w; ++kx) r[ky * w + kx] = radius_of(fftfreq(h, ky), fftfreq(w, kx));
   }
 }
 
@@ -75,8 +81,7 @@ void hpf_ref(ConstTensorView x, const HpfParams& p, TensorView y) {
   std::vector<double> spec_re(hw), spec_im(hw), mask(hw);
   for (int64_t ky = 0; ky < h; ++ky) {
     for (int64_t kx = 0; kx < w; ++kx) {
-      mask[ky * w + kx] = hpf_mask_value(
-          p, std::sqrt(fftfreq(w, kx) * fftfreq(w, kx) + fftfreq(h, ky) * fftfreq(h, ky)));
+      mask[ky * w + kx] = hpf_mask_value(p, radius_of(fftfreq(h, ky), fftfreq(w, kx)));
     }
   }
   std::vector<int64_t> bins;  // the bins with a non-zero mask

@@ -13,9 +13,9 @@ namespace {
 
 using Array = Eigen::Array<float, Eigen::Dynamic, 1>;
 
-// exp(x) for x in [−87, 88], in place. Eigen's SSE2 pexp spends most of its time in a chain of four
-// dependent multiplies (pldexp's full-range scaling) and runs at ~8 cycles per value here; this
-// branch-free form vectorises at the baseline ISA at ~2.8 cycles with ≤ 1e-7 relative error:
+// exp(x) for x in [−87, 88], in place. Eigen 3.4's pexp ends in pldexp's chain of four dependent
+// multiplies (full-range scaling); this branch-free form auto-vectorises and made the NA kernel
+// 1.3× (AVX2) to 2× (SSE2) faster, with ≤ 1e-7 relative error:
 //   n = round(x/ln2) (the 1.5·2²³ trick leaves n in the low mantissa bits), r = x − n·ln2 in two
 //   Cody–Waite steps, exp(r) by its degree-6 minimax polynomial (Cephes expf), times 2ⁿ built from
 //   the exponent bits.
@@ -106,6 +106,9 @@ void na2d_ref(ConstTensorView logits, ConstTensorView rpb, ConstTensorView value
   }
 }
 
+// Columns per register block of the weighted sum (two AVX registers).
+constexpr int64_t kBlock = 16;
+
 void na2d_row(const NaWindows& win, const float* rpb, int64_t i, float* logits, int64_t tap_stride,
               const float* value, int64_t d, float* out) {
   const int k = win.kernel_size, ns = (k - 1) / 2, span = 2 * k - 1;
@@ -149,21 +152,39 @@ void na2d_row(const NaWindows& win, const float* rpb, int64_t i, float* logits, 
     for (int64_t t = 0; t < kk; ++t) Eigen::Map<Array>(logits + t * tap_stride + c0, n) *= sum;
   }
 
-  // Weighted sum of the window's values; in the interior each tap reads a contiguous value row.
+  // Weighted sum of the window's values. Interior columns go in blocks of kBlock whose sums stay
+  // in registers over all K·K taps, each tap reading a contiguous value row (sj + b = j − NS + b);
+  // the border columns (and a map narrower than one block) gather through their window starts.
+  using Block = Eigen::Array<float, kBlock, 1>;
   for (int64_t dd = 0; dd < d; ++dd) {
     const float* v = value + dd * h * w;
     float* o = out + dd * h * w + i * w;
-    std::fill(o, o + w, 0.0f);
-    for (int a = 0; a < k; ++a) {
-      const float* vr = v + (si + a) * w;
-      for (int b = 0; b < k; ++b) {
-        const float* p = logits + (a * k + b) * tap_stride;
-        for (int64_t j = 0; j < j0; ++j) o[j] += p[j] * vr[sj[j] + b];
-        const float* vs = vr - ns + b;  // interior: sj + b = j − NS + b
-        for (int64_t j = j0; j < j1; ++j) o[j] += p[j] * vs[j];
-        for (int64_t j = j1; j < w; ++j) o[j] += p[j] * vr[sj[j] + b];
+    for (int64_t jb = j0; jb < j1; jb += kBlock) {
+      if (j1 - j0 < kBlock) break;
+      const int64_t j = std::min(jb, j1 - kBlock);  // the last block overlaps its neighbour
+      Block acc = Block::Zero();
+      for (int a = 0; a < k; ++a) {
+        const float* vr = v + (si + a) * w + j - ns;
+        for (int b = 0; b < k; ++b) {
+          acc += Eigen::Map<const Block>(logits + (a * k + b) * tap_stride + j) *
+                 Eigen::Map<const Block>(vr + b);
+        }
       }
+      Eigen::Map<Block>(o + j) = acc;
     }
+    auto gather = [&](int64_t c) {
+      float acc = 0.0f;
+      for (int a = 0; a < k; ++a) {
+        const float* vr = v + (si + a) * w + sj[c];
+        for (int b = 0; b < k; ++b) acc += logits[(a * k + b) * tap_stride + c] * vr[b];
+      }
+      o[c] = acc;
+    };
+    for (int64_t c = 0; c < j0; ++c) gather(c);
+    if (j1 - j0 < kBlock) {
+      for (int64_t c = j0; c < j1; ++c) gather(c);
+    }
+    for (int64_t c = j1; c < w; ++c) gather(c);
   }
 }
 

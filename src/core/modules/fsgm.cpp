@@ -115,7 +115,7 @@ struct Fsgm::Impl {
   HpfParams hpf;          // frm.HPF: hard mask at σ(cutoff)
   Conv2d convpool;        // SCA: depthwise 4×4 stride 4 with bias
   Tensor deconv_w;        // SCA: ConvTranspose 4×4 stride 4, [Cin=16, Cout=16, 4, 4]
-  Tensor deconv_b;        // [16]
+  Tensor deconv_bias;     // its bias repeated over each 4×4 block, [16·4·4]
   Conv2d cdsa;            // CDSA logits from HPF(P): 1×1 3→16 with bias (σ in the key pass)
   Conv2d query;           // 1×1 16→8, BN and 0.5 folded
   ConvWeights key;        // 1×1 16→8 after the pool, BN folded
@@ -133,7 +133,7 @@ struct Fsgm::Impl {
   mutable Tensor hf3;       // HPF(prior)            [3, h, w]
   mutable Tensor hf;        // guide_proj(hf3)       [16, h, w]
   mutable Tensor pooled;    // convpool(hf)          [16, h/4, w/4]
-  mutable Tensor sa;        // CDSA logits           [16, h, w]
+  mutable Tensor sa;        // CDSA logits, then σ   [16, h, w]
   mutable Tensor key_map;   //                       [16, h, w]
   mutable Tensor kpool;     // pool7(key_map)        [16, 7, 7]
   mutable Tensor k;         //                       [8, 7, 7]
@@ -166,7 +166,9 @@ void Fsgm::load(const Weights& w) {
   m.convpool = Conv2d(load_conv(g, "frm.ca.convpool", {kDim, 1, 4, 4}),
                       Conv2dParams::same(0, 4, static_cast<int>(kDim)));
   m.deconv_w = g.get("frm.ca.deconv.weight", {kDim, kDim, 4, 4});
-  m.deconv_b = g.get("frm.ca.deconv.bias", {kDim});
+  const Tensor deconv_b = g.get("frm.ca.deconv.bias", {kDim});
+  m.deconv_bias = Tensor(Shape{kDim * 16});
+  for (int64_t i = 0; i < kDim * 16; ++i) m.deconv_bias[i] = deconv_b[i / 16];
   m.cdsa = Conv2d(merged_cdsa(g, guide_proj), Conv2dParams{});
 
   ConvWeights query = load_conv(g, "weight_query.0", {kHalf, kDim, 1, 1}, "weight_query.1");
@@ -223,45 +225,50 @@ void Fsgm::prepare(int64_t h, int64_t w) {
   m.logits.reshape(Shape{kSlots, kK2 * kK2, w});
 }
 
-// key_map[o, 4i+a, 4j+b] = hf·(σ(u) + σ(sa)) with the SCA deconv
-// u[o, 4i+a, 4j+b] = bias[o] + Σ_c pooled[c, i, j]·W[c, o, a, b] (non-overlapping 4×4 blocks)
-// computed in the same pass, one task per (output channel, output row).
+// key_map = hf ⊙ (σ(u) + σ(sa)) with the SCA deconv computed block by block: each pooled pixel
+// (i, j) owns the 4×4 output block at (4i, 4j) of every channel (stride 4 = kernel 4, no overlap),
+//   u[o, 4i+a, 4j+b] = bias[o] + Σ_c pooled[c, i, j]·W[c, o, a, b],
+// i.e. one 256-vector Wᵀ·p + bias per block (W is stored [Cin, (Cout, a, b)]). σ(sa) is taken in a
+// first pass over the whole map, in place.
 void Fsgm::Impl::key_pass(ThreadPool& pool) const {
   const int64_t hw = h * w, h4 = h / 4, w4 = w / 4;
-  auto rows = [&](int64_t begin, int64_t end) {
-    constexpr int64_t kChunk = 64;  // columns per stack chunk (a multiple of 4)
-    alignas(64) float eu_buf[kChunk];
-    alignas(64) float ez_buf[kChunk];
-    for (int64_t t = begin; t < end; ++t) {
-      const int64_t o = t / h, r = t % h, i = r / 4, a = r % 4;
-      float wv[kDim][4];  // W[c, o, a, :]
-      for (int64_t c = 0; c < kDim; ++c) {
-        for (int b = 0; b < 4; ++b) wv[c][b] = deconv_w[((c * kDim + o) * 4 + a) * 4 + b];
-      }
-      const float* prow = pooled.data() + i * w4;  // channel c at prow + c·h4·w4
-      for (int64_t c0 = 0; c0 < w; c0 += kChunk) {
-        const int64_t n = std::min(kChunk, w - c0);
-        for (int64_t s = 0; s < n; s += 4) {
-          const int64_t j = (c0 + s) / 4;
-          float acc[4] = {deconv_b[o], deconv_b[o], deconv_b[o], deconv_b[o]};
-          for (int64_t c = 0; c < kDim; ++c) {
-            const float p = prow[c * h4 * w4 + j];
-            for (int b = 0; b < 4; ++b) acc[b] += p * wv[c][b];
+  constexpr int64_t kBlock = kDim * 16;  // (o, a, b) of one pooled pixel
+  auto sigmoid_rows = [&](int64_t begin, int64_t end) {
+    for (int64_t c = begin; c < end; ++c) {
+      Eigen::Map<Array> z(sa.data() + c * hw, hw);
+      z = -z;
+      exp_inplace(z.data(), hw);
+      z = (1.0f + z).inverse();
+    }
+  };
+  pool.parallel_for(kDim, sigmoid_rows);
+  using Weights16 = Eigen::Matrix<float, kDim, kBlock, Eigen::RowMajor>;
+  using Vec = Eigen::Matrix<float, Eigen::Dynamic, 1>;
+  const Eigen::Map<const Weights16> wt(deconv_w.data());
+  auto block_rows = [&](int64_t begin, int64_t end) {
+    alignas(64) float p_buf[kDim];
+    alignas(64) float u_buf[kBlock];
+    Eigen::Map<Eigen::Matrix<float, kDim, 1>> p(p_buf);
+    Eigen::Map<Eigen::Matrix<float, kBlock, 1>> u(u_buf);
+    for (int64_t i = begin; i < end; ++i) {
+      for (int64_t j = 0; j < w4; ++j) {
+        for (int64_t c = 0; c < kDim; ++c) p_buf[c] = pooled[(c * h4 + i) * w4 + j];
+        u.noalias() = wt.transpose() * p;
+        u += Eigen::Map<const Vec>(deconv_bias.data(), kBlock);
+        u = -u;
+        exp_inplace(u_buf, kBlock);
+        u = (1.0f + u.array()).inverse().matrix();  // σ(u)
+        for (int64_t o = 0; o < kDim; ++o) {
+          for (int64_t a = 0; a < 4; ++a) {
+            const int64_t off = (o * h + 4 * i + a) * w + 4 * j;
+            const float* su = u_buf + (o * 4 + a) * 4;
+            for (int64_t b = 0; b < 4; ++b) key_map[off + b] = hf[off + b] * (su[b] + sa[off + b]);
           }
-          for (int b = 0; b < 4; ++b) eu_buf[s + b] = -acc[b];
         }
-        const int64_t off = o * hw + r * w + c0;
-        Eigen::Map<Array> eu(eu_buf, n), ez(ez_buf, n);
-        ez = -Eigen::Map<const Array>(sa.data() + off, n);
-        exp_inplace(eu_buf, n);  // exp(−u)
-        exp_inplace(ez_buf, n);  // exp(−z)
-        Eigen::Map<Array>(key_map.data() + off, n) =
-            Eigen::Map<const Array>(hf.data() + off, n) *
-            ((1.0f + eu).inverse() + (1.0f + ez).inverse());
       }
     }
   };
-  pool.parallel_for(kDim * h, rows, 4);
+  pool.parallel_for(h4, block_rows);
 }
 
 // Logits, soft-max and NA-AV for every (row, group, window), rows split into kSlots slots.
