@@ -135,6 +135,7 @@ TEST(Fsgm, PreparedForwardDoesNotAllocate) {
 TEST(Fsgm, RejectsBadSizes) {
   const Weights weights(reference_weights(), "backbone.");
   Fsgm fsgm;
+  EXPECT_THROW(fsgm.prepare(32, 40), Error);  // not loaded
   fsgm.load(weights);
   EXPECT_THROW(fsgm.prepare(30, 40), Error);  // not divisible by 4
   EXPECT_THROW(fsgm.prepare(4, 40), Error);   // smaller than the 7×7 window

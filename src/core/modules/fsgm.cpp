@@ -125,6 +125,8 @@ struct Fsgm::Impl {
   Conv2d lepe;            // merged 7×7 depthwise with bias
   Conv2d proj_out;        // guide_proj_out: 1×1 16→16, no bias
 
+  bool loaded = false;
+
   // Per-size state.
   int64_t h = 0, w = 0;
   HighPassFilter filter;
@@ -183,11 +185,13 @@ void Fsgm::load(const Weights& w) {
   m.dyconv =
       Conv2d(load_conv(g, "dyconv_proj.0", {kDim, kDim, 1, 1}, "dyconv_proj.1"), Conv2dParams{});
   m.lepe = Conv2d(merged_lepe(g), Conv2dParams::same(3, 1, static_cast<int>(kDim)));
+  m.loaded = true;
   m.h = m.w = 0;
 }
 
 void Fsgm::prepare(int64_t h, int64_t w) {
   Impl& m = *impl_;
+  if (!m.loaded) throw Error("backbone.guide", "prepare() called before load()");
   if (h < 8 || w < 8 || h % 4 != 0 || w % 4 != 0) {
     throw Error("backbone.guide",
                 "the FSGM map must be at least 8x8 with sides divisible by 4 "
