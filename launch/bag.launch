@@ -16,6 +16,7 @@
   <!-- Seconds rosbag waits after advertising, so the detector (model loading) subscribes first. -->
   <arg name="delay" default="3.0"/>
   <arg name="required" default="false"/>  <!-- end the whole launch when playback ends -->
+  <arg name="quiet" default="false"/>     <!-- no rosbag progress line on the console -->
   <arg name="rviz" default="false"/>      <!-- rviz with rviz/detector.rviz -->
 
   <!-- Passed to detector.launch; camera/image must match the bag's topics. -->
@@ -28,8 +29,11 @@
   <arg name="manager" default=""/>
   <arg name="launch_prefix" default=""/>
 
+  <!-- $(eval) must be a whole attribute, hence the helper args -->
+  <arg name="loop_flag" value="$(eval '--loop' if arg('loop') else '')"/>
+  <arg name="quiet_flag" value="$(eval '--quiet' if arg('quiet') else '')"/>
   <node pkg="rosbag" type="play" name="player" output="screen" required="$(arg required)"
-        args="--clock -r $(arg rate) -s $(arg start) -d $(arg delay) $(eval '--loop' if arg('loop') else '') $(arg bag)"/>
+        args="--clock -r $(arg rate) -s $(arg start) -d $(arg delay) $(arg loop_flag) $(arg quiet_flag) $(arg bag)"/>
 
   <include file="$(find jfd3_ros)/launch/detector.launch">
     <arg name="camera" value="$(arg camera)"/>

@@ -17,6 +17,7 @@
   <include file="$(find jfd3_ros)/launch/bag.launch">
     <arg name="bag" value="$(arg bag)"/>
     <arg name="rate" value="$(arg rate)"/>
+    <arg name="quiet" value="true"/>
     <arg name="camera" value="camera"/>
     <arg name="image" value="image_raw"/>
     <arg name="model" value="$(arg model)"/>

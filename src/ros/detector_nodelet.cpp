@@ -130,6 +130,7 @@ class DetectorNodelet : public nodelet::Nodelet {
   void onInit() override;
   void read_params();
   void advertise_and_subscribe();
+  void start_diagnostics();
   void connect_cb();
   void subscribe();
   void image_cb(const sensor_msgs::ImageConstPtr& msg);
@@ -232,9 +233,6 @@ void DetectorNodelet::onInit() {
   updater_.reset(new diagnostic_updater::Updater(nh_, pnh_, getName()));
   updater_->setHardwareID(image_topic_);
   updater_->add("detector", this, &DetectorNodelet::diagnose);
-  diag_timer_ = nh_.createWallTimer(ros::WallDuration(0.1), [this](const ros::WallTimerEvent&) {
-    updater_->update();
-  });
   last_report_ = ros::WallTime::now();
 
   try {
@@ -246,6 +244,7 @@ void DetectorNodelet::onInit() {
         ".safetensors file as ~model, e.g. model:=/path/to/jfd3_n.safetensors.",
         params_.model.c_str(), e.what());
     updater_->force_update();
+    start_diagnostics();
     return;
   }
   const jfd3::ModelInfo& info = detector_->model_info();
@@ -279,6 +278,15 @@ void DetectorNodelet::onInit() {
 
   worker_ = std::thread(&DetectorNodelet::worker_loop, this);
   advertise_and_subscribe();
+  start_diagnostics();
+}
+
+void DetectorNodelet::start_diagnostics() {
+  // Started last: the timer runs diagnose() on the callback thread, which must find onInit's
+  // members complete (the updater itself is not thread-safe, and onInit runs on the manager's).
+  diag_timer_ = nh_.createWallTimer(ros::WallDuration(0.1), [this](const ros::WallTimerEvent&) {
+    updater_->update();
+  });
 }
 
 void DetectorNodelet::read_params() {
