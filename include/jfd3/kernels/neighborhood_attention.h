@@ -49,7 +49,9 @@ void na2d_row(const NaWindows& win, const float* rpb, int64_t i, float* logits, 
               const float* value, int64_t d, float* out);
 
 // A whole map with the fast path, split over (group, row). logits [G, K·K, H, W] (tap-major;
-// consumed), rpb [G, 2K−1, 2K−1], value [G·D, H, W], out preshaped [G·D, H, W].
+// consumed), rpb [G, 2K−1, 2K−1], value [G·D, H, W], out preshaped [G·D, H, W]. For tests and
+// small maps: its tap stride H·W is often a multiple of 4 KiB, which makes the K·K tap rows of
+// one query row share L1 sets (2× slower); FSGM gives na2d_row a [K·K, W] scratch per row.
 void na2d(const NaWindows& win, TensorView logits, ConstTensorView rpb, ConstTensorView value,
           TensorView out, ThreadPool& pool);
 
