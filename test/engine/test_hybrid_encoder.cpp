@@ -119,20 +119,21 @@ TEST(HybridEncoder, RejectsWrongInput) {
   EXPECT_THROW(enc.forward(c4, c5, p4, p5, pool), jfd3::Error);
 }
 
-// Heap allocations of a prepared forward(). The encoder's own code allocates nothing; the count
-// printed here is what Conv2d's Eigen GEMMs take from the heap (Eigen puts GEMM packing buffers
-// above EIGEN_STACK_ALLOCATION_LIMIT on the heap; see the linear kernel for the tiling that avoids
-// it). Reported, not asserted, until Conv2d tiles its GEMMs the same way.
-TEST(HybridEncoder, ForwardAllocations) {
+// Once prepared, forward() allocates nothing, on one thread and on two (Eigen's GEMM packing stays
+// on the stack: linear() and Conv2d tile their products for that).
+TEST(HybridEncoder, ForwardDoesNotAllocate) {
   HybridEncoder enc;
   enc.load(Weights(reference_weights(), "encoder."));
   const Tensor c4 = golden("512x640", "backbone.C4"), c5 = golden("512x640", "backbone.C5");
   enc.prepare(c4.dim(1), c4.dim(2), c5.dim(1), c5.dim(2));
-  ThreadPool pool(1);
-  Tensor p4, p5;
-  enc.forward(c4, c5, p4, p5, pool);
-  const long n = allocations_during([&] { enc.forward(c4, c5, p4, p5, pool); });
-  std::printf("[alloc] encoder forward at 512x640, 1 thread: %ld heap allocations\n", n);
+  for (int threads : {1, 2}) {
+    ThreadPool pool(threads);
+    Tensor p4, p5;
+    enc.forward(c4, c5, p4, p5, pool);
+    const long n = allocations_during([&] { enc.forward(c4, c5, p4, p5, pool); });
+    if (n < 0) GTEST_SKIP() << "allocations are only counted with glibc";
+    EXPECT_EQ(n, 0) << threads << " thread(s)";
+  }
 }
 
 // Single-frame time at 512x640 with 1 and 2 threads (min of several runs), for the record.
