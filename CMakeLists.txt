@@ -237,9 +237,10 @@ if(CATKIN_ENABLE_TESTING)
     catkin_add_gtest(${test_name} ${test_source})
     target_link_libraries(${test_name} jfd3_core gtest_main)
     target_compile_definitions(${test_name} PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}"
-                                                   JFD3_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+                                                   JFD3_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                   JFD3_DETECT_BIN="$<TARGET_FILE:jfd3_detect>")
     target_compile_options(${test_name} PRIVATE ${JFD3_WARNINGS})
-    add_dependencies(${test_name} jfd3_golden)
+    add_dependencies(${test_name} jfd3_golden jfd3_detect)
   endforeach()
 
   # >>> data/eval (issue 5)

@@ -247,12 +247,12 @@ int run(const Options& o) {
     for (int i = 0; i < 8; ++i) stage[i].push_back(v[i]);
     int shown = 0;
     for (const jfd3::Detection& d : r.detections) {
+      const auto category = category_of_class.find(d.class_id);
+      if (category == category_of_class.end()) continue;  // a class the ground truth lacks
       nlohmann::json rec = {{"image_id", image_id},
-                            {"category_id", category_of_class.count(d.class_id)
-                                                ? category_of_class.at(d.class_id) : -1},
+                            {"category_id", category->second},
                             {"bbox", {d.x_min, d.y_min, d.x_max - d.x_min, d.y_max - d.y_min}},
                             {"score", d.score}};
-      if (!category_of_class.count(d.class_id)) continue;  // a class the ground truth lacks
       if (o.coco_gt.empty()) {
         rec["file_name"] = name;
         if (frame_index >= 0) rec["frame"] = frame_index;
