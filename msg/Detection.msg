@@ -19,3 +19,6 @@ bool has_bearing
 geometry_msgs/Vector3 bearing   # unit vector from the camera centre towards the box centre
 float32 azimuth        # [rad] atan2(y, x) of the bearing in bearing_frame (x forward, y left: positive = left)
 float32 elevation      # [rad] atan2(z, hypot(x, y)) of the bearing in bearing_frame (positive = up)
+# In the optical frame (bearing_source "camera": z forward, x right, y down) both angles are taken
+# after mapping its axes onto forward/left/up (forward = +z, left = -x, up = -y), so they keep
+# their meaning: positive azimuth = left of the optical axis, positive elevation = above it.

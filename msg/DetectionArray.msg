@@ -7,9 +7,11 @@ std_msgs/Header header
 uint32 image_width     # width of the image as received [px]
 uint32 image_height    # height of the image as received [px]
 
-# The frame the bearings of the detections are expressed in (empty when no detection has a
-# bearing), and why: "target" (the requested target frame), "camera" (the optical frame, because no
-# target frame is set or its transform was missing at the stamp) or "none" (no camera_info).
+# The frame the bearings of the detections are expressed in (empty when bearing_source is
+# "none"), and why: "target" (the requested target frame), "camera" (the optical frame, because no
+# target frame is set or its transform was missing at the stamp) or "none" (no calibrated
+# camera_info). On a frame without detections the transform is not waited for, so the source
+# says only whether it was available at once.
 string bearing_frame
 string bearing_source
 

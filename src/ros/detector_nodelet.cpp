@@ -754,6 +754,7 @@ void DetectorNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat
   const jfd3::ModelInfo& info = detector_->model_info();
   std::string classes;
   for (const auto& c : info.class_names) classes += (classes.empty() ? "" : ", ") + c;
+  stat.add("model name", params_.model.substr(params_.model.find_last_of('/') + 1));
   stat.add("model arch", info.arch);
   stat.add("model classes", classes);
   stat.addf("model input size", "%ldx%ld", static_cast<long>(info.input_w),

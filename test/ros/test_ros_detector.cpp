@@ -3,6 +3,7 @@
 //   detector_nodelet.test  Nodelet.*  one manager with five detectors (cam_a .. cam_x, below)
 //   detector_node.test     Node.*     the rosrun executable, standalone
 //   bag.test               Bag.*      bag.launch over a bag written by jfd3_make_bag
+//   measure_latency.test   Measure.*  by hand: latency and drops of a camera-like stream
 // The model is the fixed-seed random reference weights: real detections, meaningless scores.
 // Every wait is on a condition with a (wall-clock) timeout, never a bare sleep.
 #include <algorithm>
@@ -804,6 +805,76 @@ TEST(Bag, LaunchPlaysTheBagThroughTheDetector) {
       ++dets;
     }
   EXPECT_GT(dets, 0u);
+}
+
+// ----- measure_latency.test (by hand, not part of the suite) -----------------------------------
+
+// A camera-like stream into the detector: WxH mono8 frames stamped with the wall clock as they
+// are published at ~rate for ~duration seconds. Prints stamp-to-publish latency, processing time
+// and the drop count. Run: rostest jfd3_ros measure_latency.test model:=...
+TEST(Measure, StreamLatencyAndDrops) {
+  ros::NodeHandle nh, pnh("~");
+  int w = 640, h = 512;
+  double hz = 30.0, duration = 20.0;
+  pnh.param("width", w, w);
+  pnh.param("height", h, h);
+  pnh.param("rate", hz, hz);
+  pnh.param("duration", duration, duration);
+  Camera cam(nh, "/camera");
+  ASSERT_TRUE(cam.wait_for_detector());
+  // Warm-up: the first frame of a size prepares the model for it.
+  ASSERT_TRUE(cam.detect(mono8_msg(h, w, "camera_optical_frame", ros::Time(0)), 60.0));
+  const size_t warm = cam.arrays().size();
+  const uint32_t dropped_before = cam.arrays().back()->frames_dropped;
+  std::vector<sensor_msgs::ImagePtr> pool;
+  for (int i = 0; i < 8; ++i) pool.push_back(mono8_msg(h, w, "camera_optical_frame", ros::Time(0), 10 + i));
+  ros::WallRate rate(hz);
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(duration);
+  int published = 0;
+  ros::Time last;
+  while (ros::WallTime::now() < end && ros::ok()) {
+    // A fresh message per frame: a published message must not be changed afterwards.
+    auto img = boost::make_shared<sensor_msgs::Image>(*pool[published % pool.size()]);
+    img->header.stamp = last = cam.unique_stamp();
+    cam.image_pub_.publish(img);
+    ++published;
+    rate.sleep();
+  }
+  ASSERT_TRUE(cam.wait_for_stamp(last, 60.0));
+  const auto all = cam.arrays();
+  std::vector<float> latency, processing, wait;
+  double stages[7] = {0, 0, 0, 0, 0, 0, 0};
+  for (size_t i = warm; i < all.size(); ++i) {
+    const auto& a = *all[i];
+    latency.push_back(a.stamp_to_publish_ms);
+    processing.push_back(a.processing_ms);
+    wait.push_back(a.queue_wait_ms);
+    const float st[7] = {a.preprocess_ms, a.fdd_ms, a.stem_fsgm_ms, a.backbone_ms,
+                         a.encoder_ms, a.decoder_ms, a.postprocess_ms};
+    for (int k = 0; k < 7; ++k) stages[k] += st[k];
+  }
+  auto q = [](std::vector<float> v, double p) {
+    std::sort(v.begin(), v.end());
+    const size_t rank = std::max<size_t>(1, static_cast<size_t>(std::ceil(p * v.size())));
+    return v[rank - 1];
+  };
+  const size_t n = processing.size();
+  ASSERT_GT(n, 0u);
+  const uint32_t dropped = all.back()->frames_dropped - dropped_before;
+  std::printf("\n%dx%d mono8 at %.1f Hz for %.0f s: %d published, %zu processed, %u dropped "
+              "(%.1f %%)\n", w, h, hz, duration, published, n, dropped,
+              100.0 * dropped / published);
+  std::printf("  stamp to publish  p50 %.1f  p95 %.1f  max %.1f ms\n", q(latency, 0.5),
+              q(latency, 0.95), q(latency, 1.0));
+  std::printf("  processing        p50 %.1f  p95 %.1f  max %.1f ms\n", q(processing, 0.5),
+              q(processing, 0.95), q(processing, 1.0));
+  std::printf("  queue wait        p50 %.1f  p95 %.1f  max %.1f ms\n", q(wait, 0.5), q(wait, 0.95),
+              q(wait, 1.0));
+  const char* names[7] = {"preprocess", "fdd", "stem_fsgm", "backbone", "encoder", "decoder",
+                          "postprocess"};
+  std::printf("  mean per stage   ");
+  for (int k = 0; k < 7; ++k) std::printf(" %s %.1f", names[k], stages[k] / n);
+  std::printf(" ms\n\n");
 }
 
 }  // namespace
