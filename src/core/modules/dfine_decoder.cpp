@@ -77,11 +77,16 @@ struct Mlp {
   void prepare(int64_t rows) {
     for (Tensor& h : hidden) h.reshape(Shape{rows, layers[0].out_features()});
   }
-  void forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
+  // x [n, in] -> y [n, out]; the hidden activations use rows [row0, row0 + n) of the scratch, so
+  // disjoint row ranges may run concurrently.
+  void forward(ConstTensorView x, TensorView y, ThreadPool& pool, int64_t row0 = 0) const {
+    const int64_t n = x.dim(0);
     ConstTensorView in = x;
     for (int i = 0; i < num_layers - 1; ++i) {
-      linear(in, layers[i], act, hidden[i % 2].view(), pool);
-      in = hidden[i % 2].view();
+      const TensorView h(hidden[i % 2].data() + row0 * hidden[i % 2].dim(1),
+                         Shape{n, hidden[i % 2].dim(1)});
+      linear(in, layers[i], act, h, pool);
+      in = h;
     }
     linear(in, layers[num_layers - 1], Act::kNone, y, pool);
   }
@@ -109,6 +114,14 @@ inline float logit_eps(float x) {
 // trace_put that builds the name's std::string only when tracing: the frame loop allocates nothing.
 inline void put(Trace* trace, const char* name, ConstTensorView v) {
   if (trace != nullptr) trace_put(trace, name, v);
+}
+
+// Rows [r0, r0 + n) of a [rows, D] table.
+TensorView rows(Tensor& t, int64_t r0, int64_t n) {
+  return TensorView(t.data() + r0 * t.dim(1), Shape{n, t.dim(1)});
+}
+TensorView rows(TensorView t, int64_t r0, int64_t n) {
+  return TensorView(t.data() + r0 * t.dim(1), Shape{n, t.dim(1)});
 }
 
 // [C, N] map planes -> rows [N, C] of a token table.
@@ -169,38 +182,154 @@ struct DfineDecoder::Impl {
   mutable Tensor lqe_in;        // [Q, 20]
   mutable Tensor lqe_out;       // [Q, 1]
 
-  void corner_probabilities() const;
-  void decode_boxes(TensorView box) const;
-  void quality(ThreadPool& pool) const;
+  // Every step after the decoder self-attention works row by row, so each of these runs one range
+  // of tokens / queries with the single-threaded `serial` pool while the caller's pool splits the
+  // rows: one parallel region per stage instead of one per kernel. A pool of one thread runs
+  // inline and touches no shared state, so the tasks may all use it at once.
+  mutable ThreadPool serial{1};
+
+  void token_rows(int64_t r0, int64_t n) const;
+  void selection_rows(int64_t r0, int64_t n) const;
+  void query_pos_rows(int64_t r0, int64_t n) const;
+  void layer_rows(int i, int64_t r0, int64_t n, TensorView boxes, TensorView logits) const;
+  void decode_rows(int64_t r0, int64_t n, TensorView box) const;
+  void quality_rows(int64_t r0, int64_t n) const;
 };
 
-// p_e = softmax(corners[33e : 33e + 33]) for every query and edge (spec §2.6.3 step 4), into probs.
-void DfineDecoder::Impl::corner_probabilities() const {
-  for (int64_t seg = 0; seg < queries * 4; ++seg) {
-    const Eigen::Map<const Eigen::ArrayXf> c(corners.data() + seg * kBins, kBins);
-    Eigen::Map<Eigen::ArrayXf> p(probs.data() + seg * kBins, kBins);
-    p = (c - c.maxCoeff()).exp();
-    p *= 1.0f / p.sum();
+// O = LN(Linear(M ⊙ valid)), L = enc_score_head(O), best = max_c L for tokens [r0, r0 + n).
+void DfineDecoder::Impl::token_rows(int64_t r0, int64_t n) const {
+  const TensorView o = rows(enc_out, r0, n);
+  linear(rows(memory, r0, n), enc_proj, Act::kNone, o, serial);
+  if (!all_valid) {
+    // M ⊙ valid: a zeroed token projects to the bias alone.
+    for (int64_t i = 0; i < n; ++i) {
+      if (!valid[r0 + i]) {
+        std::copy(enc_proj.bias.data(), enc_proj.bias.data() + kHidden, o.row(i));
+      }
+    }
+  }
+  layer_norm(o, ConstTensorView(), enc_norm, o, serial);
+  const TensorView l = rows(enc_logits, r0, n);
+  linear(o, enc_score, Act::kNone, l, serial);
+  const int64_t c = num_classes;
+  for (int64_t i = 0; i < n; ++i) enc_best[r0 + i] = *std::max_element(l.row(i), l.row(i) + c);
+}
+
+// content = O[idx], r⁰ = σ(enc_bbox_head(content) + anchor_logit[idx]), and layer 0's qpos.
+void DfineDecoder::Impl::selection_rows(int64_t r0, int64_t n) const {
+  for (int64_t q = r0; q < r0 + n; ++q) {
+    const float* src = enc_out.data() + idx[q] * kHidden;
+    std::copy(src, src + kHidden, t.data() + q * kHidden);
+  }
+  enc_bbox_head.forward(rows(t, r0, n), rows(ref_logit, r0, n), serial, r0);
+  for (int64_t q = r0; q < r0 + n; ++q) {
+    for (int k = 0; k < 4; ++k) {
+      ref[q * 4 + k] = logistic(ref_logit[q * 4 + k] + anchor_logit[idx[q] * 4 + k]);
+    }
+  }
+  query_pos_rows(r0, n);
+}
+
+// qpos = clamp(query_pos_head(r), ±10).
+void DfineDecoder::Impl::query_pos_rows(int64_t r0, int64_t n) const {
+  const TensorView p = rows(qpos, r0, n);
+  query_pos_head.forward(rows(ref, r0, n), p, serial, r0);
+  for (int64_t k = 0; k < n * kHidden; ++k) {
+    p[k] = std::min(std::max(p[k], -kQueryPosClamp), kQueryPosClamp);
   }
 }
 
-// distance2bbox(r_init, Σ_n p_e[n]·W(n), c) (spec §2.6.3 steps 4-5), in PyTorch's order.
-void DfineDecoder::Impl::decode_boxes(TensorView box) const {
+// Layer i after its self-attention (whose output is in `attn`), for queries [r0, r0 + n): norm1,
+// cross-attention, gate, FFN, then FDR; the last layer also gives the logits, the others the
+// next layer's reference and qpos.
+void DfineDecoder::Impl::layer_rows(int i, int64_t r0, int64_t n, TensorView boxes,
+                                    TensorView logits) const {
+  const DecoderLayer& l = layers[i];
+  const bool last = i == kLayers - 1;
+  const TensorView tq = rows(t, r0, n), aq = rows(attn, r0, n), zq = rows(z, r0, n);
+  const TensorView fq = rows(f, r0, n), cq = rows(corners, r0, n), rq = rows(ref, r0, n);
+  const int64_t nd = n * kHidden;
+
+  layer_norm(tq, aq, l.norm1, tq, serial);
+  const float* pq = qpos.data() + r0 * kHidden;
+  for (int64_t k = 0; k < nd; ++k) zq[k] = tq[k] + pq[k];
+  const TensorView sq = rows(samp, r0, n);
+  linear(zq, l.sampling, Act::kNone, sq, serial);   // [n, 288]
+  deform_attn(memory, rq, sq, deform, aq, serial);  // ca [n, 128]
+
+  const TensorView cat = rows(tc, r0, n), g = rows(gamma, r0, n);
+  for (int64_t q = 0; q < n; ++q) {
+    std::copy(tq.row(q), tq.row(q) + kHidden, cat.row(q));
+    std::copy(aq.row(q), aq.row(q) + kHidden, cat.row(q) + kHidden);
+  }
+  linear(cat, l.gate, Act::kSigmoid, g, serial);  // [n, 256]
+  for (int64_t q = 0; q < n; ++q) {
+    const float* gr = g.row(q);
+    const float* tr = tq.row(q);
+    const float* ar = aq.row(q);
+    float* out = fq.row(q);
+    for (int64_t k = 0; k < kHidden; ++k) out[k] = gr[k] * tr[k] + gr[kHidden + k] * ar[k];
+  }
+  layer_norm(fq, ConstTensorView(), l.gate_norm, tq, serial);
+
+  const TensorView hq = rows(ffn, r0, n);
+  linear(tq, l.linear1, act, hq, serial);         // [n, 512]
+  linear(hq, l.linear2, Act::kNone, fq, serial);  // [n, 128]
+  layer_norm(tq, fq, l.norm3, tq, serial, kFfnClamp);
+
+  if (i == 0) {
+    const TensorView ri = rows(r_init, r0, n);
+    pre_bbox_head.forward(tq, ri, serial, r0);  // logits
+    for (int64_t k = 0; k < n * 4; ++k) ri[k] = logistic(ri[k] + logit_eps(rq[k]));
+    dec_bbox_head[0].forward(tq, cq, serial, r0);  // t + 0, then + 0
+  } else {
+    const float* tp = t_prev.data() + r0 * kHidden;
+    for (int64_t k = 0; k < nd; ++k) zq[k] = tq[k] + tp[k];
+    dec_bbox_head[i].forward(zq, cq, serial, r0);
+    const float* cp = corners_prev.data() + r0 * kCorners;
+    for (int64_t k = 0; k < n * kCorners; ++k) cq[k] += cp[k];
+  }
+  decode_rows(r0, n, last ? rows(boxes, r0, n) : rq);
+
+  if (last) {
+    const TensorView lq = rows(logits, r0, n);
+    linear(tq, score_head, Act::kNone, lq, serial);  // [n, C]
+    quality_rows(r0, n);
+    const int64_t c = num_classes;
+    for (int64_t q = 0; q < n; ++q) {
+      for (int64_t k = 0; k < c; ++k) lq[q * c + k] += lqe_out[r0 + q];
+    }
+    return;
+  }
+  std::copy(tq.data(), tq.data() + nd, t_prev.data() + r0 * kHidden);
+  std::copy(cq.data(), cq.data() + n * kCorners, corners_prev.data() + r0 * kCorners);
+  query_pos_rows(r0, n);  // for layer i + 1, from the new reference
+}
+
+// p_e = softmax(corners[33e : 33e + 33]) (spec §2.6.3 step 4), then
+// box = distance2bbox(r_init, Σ_n p_e[n]·W(n), c) (step 5), in PyTorch's order.
+void DfineDecoder::Impl::decode_rows(int64_t r0, int64_t n, TensorView box) const {
+  for (int64_t seg = r0 * 4; seg < (r0 + n) * 4; ++seg) {
+    const Eigen::Map<const Eigen::ArrayXf> cs(corners.data() + seg * kBins, kBins);
+    Eigen::Map<Eigen::ArrayXf> p(probs.data() + seg * kBins, kBins);
+    p = (cs - cs.maxCoeff()).exp();
+    p *= 1.0f / p.sum();
+  }
   const float c = reg_scale;
-  for (int64_t q = 0; q < queries; ++q) {
+  for (int64_t q = 0; q < n; ++q) {
     float d[4];
     for (int e = 0; e < 4; ++e) {
-      const float* p = probs.data() + q * kCorners + e * kBins;
+      const float* p = probs.data() + (r0 + q) * kCorners + e * kBins;
       float acc = 0.0f;
-      for (int64_t n = 0; n < kBins; ++n) acc += p[n] * project[n];
+      for (int64_t k = 0; k < kBins; ++k) acc += p[k] * project[k];
       d[e] = acc;
     }
-    const float* r = r_init.data() + q * 4;
+    const float* r = r_init.data() + (r0 + q) * 4;
     const float x1 = r[0] - (0.5f * c + d[0]) * (r[2] / c);
     const float y1 = r[1] - (0.5f * c + d[1]) * (r[3] / c);
     const float x2 = r[0] + (0.5f * c + d[2]) * (r[2] / c);
     const float y2 = r[1] + (0.5f * c + d[3]) * (r[3] / c);
-    float* b = box.data() + q * 4;
+    float* b = box.row(q);
     b[0] = (x1 + x2) / 2.0f;
     b[1] = (y1 + y2) / 2.0f;
     b[2] = x2 - x1;
@@ -208,9 +337,9 @@ void DfineDecoder::Impl::decode_boxes(TensorView box) const {
   }
 }
 
-// LQE input: per edge the top-4 bin probabilities (descending) and their mean, edge-major.
-void DfineDecoder::Impl::quality(ThreadPool& pool) const {
-  for (int64_t q = 0; q < queries; ++q) {
+// LQE: per edge the top-4 bin probabilities (descending) and their mean, edge-major -> MLP.
+void DfineDecoder::Impl::quality_rows(int64_t r0, int64_t n) const {
+  for (int64_t q = r0; q < r0 + n; ++q) {
     for (int e = 0; e < 4; ++e) {
       float p[kBins];
       std::memcpy(p, probs.data() + q * kCorners + e * kBins, sizeof(p));
@@ -224,7 +353,7 @@ void DfineDecoder::Impl::quality(ThreadPool& pool) const {
       s[kLqeTopK] = sum / float(kLqeTopK);
     }
   }
-  lqe.forward(lqe_in, lqe_out.view(), pool);
+  lqe.forward(rows(lqe_in, r0, n), rows(lqe_out, r0, n), serial, r0);
 }
 
 DfineDecoder::DfineDecoder() : impl_(std::make_unique<Impl>()) {}
@@ -384,36 +513,13 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
   map_to_tokens(p4.data(), kHidden, n4, m.memory.data());                 // [n4, 128]
   map_to_tokens(p5.data(), kHidden, n5, m.memory.data() + n4 * kHidden);  // [n5, 128]
   put(trace, "dec.memory", m.memory);
-  linear(m.memory, m.enc_proj, Act::kNone, m.enc_out.view(), pool);  // [T, 128]
-  if (!m.all_valid) {
-    // M ⊙ valid: a zeroed token projects to the bias alone.
-    for (int64_t i = 0; i < t_count; ++i) {
-      if (!m.valid[i])
-        std::copy(m.enc_proj.bias.data(), m.enc_proj.bias.data() + kHidden,
-                  m.enc_out.data() + i * kHidden);
-    }
-  }
-  layer_norm(m.enc_out, ConstTensorView(), m.enc_norm, m.enc_out.view(), pool);
-  linear(m.enc_out, m.enc_score, Act::kNone, m.enc_logits.view(), pool);  // [T, C]
+  pool.parallel_for(
+      t_count, [&](int64_t b, int64_t e) { m.token_rows(b, e - b); }, 64);
   put(trace, "dec.enc_output", m.enc_out);
   put(trace, "dec.enc_logits", m.enc_logits);
-  for (int64_t i = 0; i < t_count; ++i) {
-    const float* l = m.enc_logits.data() + i * c;
-    m.enc_best[i] = *std::max_element(l, l + c);
-  }
   topk(m.enc_best.data(), t_count, q_count, m.idx.data(), m.topk_scratch.data());
-  for (int64_t q = 0; q < q_count; ++q) {
-    const int64_t i = m.idx[q];
-    std::copy(m.enc_out.data() + i * kHidden, m.enc_out.data() + (i + 1) * kHidden,
-              m.t.data() + q * kHidden);
-  }
-  m.enc_bbox_head.forward(m.t, m.ref_logit.view(), pool);  // [Q, 4]
-  for (int64_t q = 0; q < q_count; ++q) {
-    for (int k = 0; k < 4; ++k) {
-      const float v = m.ref_logit[q * 4 + k] + m.anchor_logit[m.idx[q] * 4 + k];
-      m.ref[q * 4 + k] = logistic(v);
-    }
-  }
+  pool.parallel_for(
+      q_count, [&](int64_t b, int64_t e) { m.selection_rows(b, e - b); }, 16);
   if (trace != nullptr) {
     for (int64_t q = 0; q < q_count; ++q) m.idx_float[q] = float(m.idx[q]);
     trace_put(trace, "dec.topk_idx", m.idx_float);
@@ -422,73 +528,19 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
   }
 
   // --- Decoder layers with FDR (§2.6.2, §2.6.3) ---
-  const int64_t qd = q_count * kHidden;
   logits.reshape(Shape{q_count, c});
   boxes.reshape(Shape{q_count, 4});
   for (int i = 0; i < kLayers; ++i) {
-    const DecoderLayer& l = m.layers[i];
-
-    m.query_pos_head.forward(m.ref, m.qpos.view(), pool);  // [Q, 128]
-    for (int64_t k = 0; k < qd; ++k) {
-      m.qpos[k] = std::min(std::max(m.qpos[k], -kQueryPosClamp), kQueryPosClamp);
-    }
-    l.self_attn.forward(m.t, m.qpos, m.attn.view(), pool);
-    layer_norm(m.t, m.attn, l.norm1, m.t.view(), pool);
-
-    for (int64_t k = 0; k < qd; ++k) m.z[k] = m.t[k] + m.qpos[k];
-    linear(m.z, l.sampling, Act::kNone, m.samp.view(), pool);             // [Q, 288]
-    deform_attn(m.memory, m.ref, m.samp, m.deform, m.attn.view(), pool);  // ca [Q, 128]
-
-    for (int64_t q = 0; q < q_count; ++q) {
-      std::copy(m.t.data() + q * kHidden, m.t.data() + (q + 1) * kHidden,
-                m.tc.data() + q * 2 * kHidden);
-      std::copy(m.attn.data() + q * kHidden, m.attn.data() + (q + 1) * kHidden,
-                m.tc.data() + q * 2 * kHidden + kHidden);
-    }
-    linear(m.tc, l.gate, Act::kSigmoid, m.gamma.view(), pool);  // [Q, 256]
-    for (int64_t q = 0; q < q_count; ++q) {
-      const float* g = m.gamma.data() + q * 2 * kHidden;
-      const float* tq = m.t.data() + q * kHidden;
-      const float* ca = m.attn.data() + q * kHidden;
-      float* out = m.f.data() + q * kHidden;
-      for (int64_t k = 0; k < kHidden; ++k) out[k] = g[k] * tq[k] + g[kHidden + k] * ca[k];
-    }
-    layer_norm(m.f, ConstTensorView(), l.gate_norm, m.t.view(), pool);
-
-    linear(m.t, l.linear1, m.act, m.ffn.view(), pool);       // [Q, 512]
-    linear(m.ffn, l.linear2, Act::kNone, m.f.view(), pool);  // [Q, 128]
-    layer_norm(m.t, m.f, l.norm3, m.t.view(), pool, kFfnClamp);
-    if (trace != nullptr) trace_put(trace, "dec.layer" + std::to_string(i) + ".t", m.t);
-
-    if (i == 0) {
-      m.pre_bbox_head.forward(m.t, m.r_init.view(), pool);  // [Q, 4] logits
-      for (int64_t k = 0; k < q_count * 4; ++k) {
-        m.r_init[k] = logistic(m.r_init[k] + logit_eps(m.ref[k]));
-      }
-      put(trace, "dec.r_init", m.r_init);
-      m.dec_bbox_head[0].forward(m.t, m.corners.view(), pool);  // t + 0, + 0
-    } else {
-      for (int64_t k = 0; k < qd; ++k) m.z[k] = m.t[k] + m.t_prev[k];
-      m.dec_bbox_head[i].forward(m.z, m.corners.view(), pool);
-      for (int64_t k = 0; k < q_count * kCorners; ++k) m.corners[k] += m.corners_prev[k];
-    }
-    const bool last = i == kLayers - 1;
-    m.corner_probabilities();
-    m.decode_boxes(last ? boxes.view() : m.ref.view());
+    m.layers[i].self_attn.forward(m.t, m.qpos, m.attn.view(), pool);
+    pool.parallel_for(
+        q_count, [&](int64_t b, int64_t e) { m.layer_rows(i, b, e - b, boxes, logits); }, 16);
     if (trace != nullptr) {
-      trace_put(trace, "dec.layer" + std::to_string(i) + ".corners", m.corners);
-      trace_put(trace, "dec.layer" + std::to_string(i) + ".box",
-                last ? boxes.view() : m.ref.view());
+      const std::string name = "dec.layer" + std::to_string(i);
+      if (i == 0) trace_put(trace, "dec.r_init", m.r_init);
+      trace_put(trace, name + ".t", m.t);
+      trace_put(trace, name + ".corners", m.corners);
+      trace_put(trace, name + ".box", i == kLayers - 1 ? boxes.view() : m.ref.view());
     }
-    if (last) break;
-    std::copy(m.t.data(), m.t.data() + qd, m.t_prev.data());
-    std::copy(m.corners.data(), m.corners.data() + q_count * kCorners, m.corners_prev.data());
-  }
-
-  linear(m.t, m.score_head, Act::kNone, logits.view(), pool);  // [Q, C]
-  m.quality(pool);
-  for (int64_t q = 0; q < q_count; ++q) {
-    for (int64_t k = 0; k < c; ++k) logits[q * c + k] += m.lqe_out[q];
   }
   put(trace, "dec.logits", logits);
   put(trace, "dec.boxes", boxes);
