@@ -271,35 +271,44 @@ if(CATKIN_ENABLE_TESTING)
   endforeach()
 
   # rostests: a real roscore and nodelet manager. One gtest binary; each .test file runs the
-  # suites that fit its graph. The model is the fixed-seed reference weights, passed as an arg.
-  set(JFD3_ROS_TEST_MODEL ${JFD3_GOLDEN_DIR}/reference_model.safetensors)
+  # suites that fit its graph. Their data sit in the devel space's share/jfd3_ros/test_data, where
+  # the .test files find them with $(find jfd3_ros)/test_data/... (args, so they can be
+  # overridden): a link to the fixed-seed reference weights, and a bag written from the bundled
+  # clip for bag.launch (12 mono16 frames at 4 Hz, camera_info, /tf_static).
+  set(JFD3_ROS_TEST_DATA ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_SHARE_DESTINATION}/test_data)
+  # (A stamp beside the link: make would judge the link by its target's older time.)
+  add_custom_command(
+    OUTPUT ${JFD3_ROS_TEST_DATA}/reference_model.stamp
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${JFD3_ROS_TEST_DATA}
+    COMMAND ${CMAKE_COMMAND} -E create_symlink ${JFD3_GOLDEN_DIR}/reference_model.safetensors
+            ${JFD3_ROS_TEST_DATA}/reference_model.safetensors
+    COMMAND ${CMAKE_COMMAND} -E touch ${JFD3_ROS_TEST_DATA}/reference_model.stamp
+    DEPENDS ${JFD3_GOLDEN_DIR}/stamp
+    VERBATIM)
+  add_custom_command(
+    OUTPUT ${JFD3_ROS_TEST_DATA}/drone_320x256.bag
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${JFD3_ROS_TEST_DATA}
+    COMMAND jfd3_make_bag --video ${JFD3_DEMO_CLIP} --every 10 --max-frames 12 --rate 4
+            --encoding mono16 --out ${JFD3_ROS_TEST_DATA}/drone_320x256.bag
+            --static-tf base_link 0 0 1 30 -10 0
+    DEPENDS jfd3_make_bag ${JFD3_DEMO_CLIP}
+    VERBATIM)
+  add_custom_target(jfd3_ros_test_data DEPENDS ${JFD3_ROS_TEST_DATA}/reference_model.stamp
+                                               ${JFD3_ROS_TEST_DATA}/drone_320x256.bag)
+  add_dependencies(jfd3_ros_test_data jfd3_golden)
+
   add_executable(test_ros_detector EXCLUDE_FROM_ALL test/ros/test_ros_detector.cpp)
   target_link_libraries(test_ros_detector jfd3_ros_support ${catkin_LIBRARIES} ${GTEST_LIBRARIES})
   target_include_directories(test_ros_detector PRIVATE ${catkin_INCLUDE_DIRS} ${GTEST_INCLUDE_DIRS})
   target_compile_options(test_ros_detector PRIVATE ${JFD3_WARNINGS})
-  add_dependencies(test_ros_detector ${${PROJECT_NAME}_EXPORTED_TARGETS} jfd3_golden
+  add_dependencies(test_ros_detector ${${PROJECT_NAME}_EXPORTED_TARGETS} jfd3_ros_test_data
                    jfd3_ros_nodelet jfd3_ros_detector_node)
   if(TARGET tests)
     add_dependencies(tests test_ros_detector)
   endif()
-  add_rostest(test/ros/detector_nodelet.test ARGS model:=${JFD3_ROS_TEST_MODEL}
-              DEPENDENCIES test_ros_detector)
-  add_rostest(test/ros/detector_node.test ARGS model:=${JFD3_ROS_TEST_MODEL}
-              DEPENDENCIES test_ros_detector)
-
-  # bag.launch end to end over a bag written at build time from the bundled clip.
-  set(JFD3_ROS_TEST_BAG ${CMAKE_CURRENT_BINARY_DIR}/test_ros/drone_320x256.bag)
-  add_custom_command(
-    OUTPUT ${JFD3_ROS_TEST_BAG}
-    COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_CURRENT_BINARY_DIR}/test_ros
-    COMMAND jfd3_make_bag --video ${JFD3_DEMO_CLIP} --every 10 --max-frames 12 --rate 4
-            --encoding mono16 --out ${JFD3_ROS_TEST_BAG} --static-tf base_link 0 0 1 30 -10 0
-    DEPENDS jfd3_make_bag ${JFD3_DEMO_CLIP}
-    VERBATIM)
-  add_custom_target(jfd3_ros_test_bag DEPENDS ${JFD3_ROS_TEST_BAG})
-  add_dependencies(test_ros_detector jfd3_ros_test_bag jfd3_ros_detection_monitor)
-  add_rostest(test/ros/bag.test ARGS model:=${JFD3_ROS_TEST_MODEL} bag:=${JFD3_ROS_TEST_BAG}
-              DEPENDENCIES test_ros_detector)
+  add_rostest(test/ros/detector_nodelet.test DEPENDENCIES test_ros_detector)
+  add_rostest(test/ros/detector_node.test DEPENDENCIES test_ros_detector)
+  add_rostest(test/ros/bag.test DEPENDENCIES test_ros_detector)
   # <<< ros interface (issue 4)
 
   add_rostest_gtest(test_messages_roundtrip test/messages_roundtrip.test
