@@ -14,11 +14,18 @@ namespace jfd3 {
 
 using Trace = std::map<std::string, Tensor>;
 
-inline void trace_put(Trace* trace, const std::string& name, ConstTensorView value) {
+// Takes the name as a C string so that the untraced frame loop builds no std::string (names over
+// 15 characters would otherwise allocate on every call).
+inline void trace_put(Trace* trace, const char* name, ConstTensorView value) {
   if (trace == nullptr) return;
   Tensor& slot = (*trace)[name];
   slot.reshape(value.shape());
   std::copy(value.data(), value.data() + value.numel(), slot.data());
+}
+
+// For names built at run time (only ever called when tracing).
+inline void trace_put(Trace* trace, const std::string& name, ConstTensorView value) {
+  trace_put(trace, name.c_str(), value);
 }
 
 }  // namespace jfd3

@@ -16,6 +16,9 @@ using RowMap = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
 // Below this many multiply-adds per output pixel a GEMM's packing costs more than it saves
 // (perf_notes.md: 10–25 GFLOPS for M = 2..8 in every library), so small convs run a direct loop.
 constexpr int64_t kDirectMaxMacsPerPixel = 8 * 8 * 9;
+// A 1×1 conv is a plain GEMM, efficient once both of its sides reach a SIMD width or so: FSGM's
+// 16→16 runs 5× faster as a GEMM than as the direct loop; the UNet's 14→2, 8→4 stay direct.
+constexpr int64_t kGemmMinChannels1x1 = 8;
 
 struct Geometry {
   int64_t cin, h, w, cout, kh, kw, ho, wo;
@@ -137,7 +140,8 @@ void Conv2d::prepare(const Shape& in) {
   prepared_ = in;
   if (p_.groups == g.cin && p_.groups == g.cout) {
     algo_ = Algo::kDepthwise;
-  } else if (cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel) {
+  } else if (g.kh * g.kw > 1 ? cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel
+                              : std::min(cin_g, g.cout / p_.groups) < kGemmMinChannels1x1) {
     algo_ = Algo::kDirect;
   } else if (g.kh == 1 && g.kw == 1 && p_.stride_h == 1 && p_.stride_w == 1 && p_.groups == 1 &&
              p_.pad_top == 0 && p_.pad_left == 0 && p_.pad_bottom == 0 && p_.pad_right == 0) {

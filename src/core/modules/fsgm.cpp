@@ -101,12 +101,6 @@ ConvWeights merged_cdsa(const Weights& w, const Tensor& guide_proj) {
   return out;
 }
 
-// trace_put takes a std::string, and names longer than the small-string buffer
-// ("backbone.guide_out") would allocate in the frame loop even without a trace.
-void put(Trace* trace, const char* name, ConstTensorView value) {
-  if (trace != nullptr) trace_put(trace, name, value);
-}
-
 }  // namespace
 
 struct Fsgm::Impl {
@@ -319,11 +313,11 @@ void Fsgm::forward(ConstTensorView stem, ConstTensorView prior, Tensor& out, Thr
   // Frequency refinement of the prior.
   m.filter.forward(prior, m.hf3.view(), pool);
   m.guide_proj.forward(m.hf3, m.hf, pool);  // [16, h, w]
-  put(trace, "fsgm.hf", m.hf);
+  trace_put(trace, "fsgm.hf", m.hf);
   m.convpool.forward(m.hf, m.pooled, pool);  // [16, h/4, w/4]
   m.cdsa.forward(m.hf3, m.sa, pool);         // [16, h, w]
   m.key_pass(pool);
-  put(trace, "fsgm.key_map", m.key_map);
+  trace_put(trace, "fsgm.key_map", m.key_map);
 
   // Keys: k = Wk·pool7(key_map) + bk, then A = k·Wpᵀ (tiny; the calling thread does it).
   m.pool7.forward(m.key_map, m.kpool.view(), pool);
@@ -337,22 +331,22 @@ void Fsgm::forward(ConstTensorView stem, ConstTensorView prior, Tensor& out, Thr
     RowMap a(m.a.data(), kHalf, kLogits);
     a.noalias() = k * wp.transpose();
   }
-  put(trace, "fsgm.k", m.k);
+  trace_put(trace, "fsgm.k", m.k);
 
   m.query.forward(stem, m.q, pool);  // [8, h, w]
-  put(trace, "fsgm.q", m.q);
+  trace_put(trace, "fsgm.q", m.q);
   m.attention_pass(stem, pool);
   m.dyconv.forward(m.na, m.fsgm, pool);
-  put(trace, "fsgm.attn", m.fsgm);
+  trace_put(trace, "fsgm.attn", m.fsgm);
   m.lepe.forward(stem, m.lepe_out, pool);
-  put(trace, "fsgm.lepe", m.lepe_out);
+  trace_put(trace, "fsgm.lepe", m.lepe_out);
   {
     Eigen::Map<Array> f(m.fsgm.data(), m.fsgm.numel());
     f += Eigen::Map<const Array>(m.lepe_out.data(), m.lepe_out.numel());
   }
-  put(trace, "backbone.fsgm", m.fsgm);
+  trace_put(trace, "backbone.fsgm", m.fsgm);
   m.proj_out.forward(m.fsgm, out, pool);
-  put(trace, "backbone.guide_out", out);
+  trace_put(trace, "backbone.guide_out", out);
 }
 
 }  // namespace jfd3
