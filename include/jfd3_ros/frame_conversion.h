@@ -20,8 +20,8 @@
 #include <stdexcept>
 #include <string>
 
-#include <opencv2/core.hpp>
 #include <sensor_msgs/Image.h>
+#include <opencv2/core.hpp>
 
 namespace jfd3_ros {
 

@@ -16,36 +16,36 @@ namespace jfd3_ros {
 
 struct DetectorParams {
   // Model and engine
-  std::string model;                     // path to a jfd3 .safetensors file (required)
-  int threads = 0;                       // [0, 256]; 0 = all hardware threads
-  double score_threshold = 0.5;          // [0, 1]                        (runtime)
-  int max_detections = 100;              // [1, 300]                      (runtime)
-  double stretch_low_percent = 1.0;      // [0, 100), < high              (runtime)
-  double stretch_high_percent = 99.9;    // (0, 100], > low               (runtime)
+  std::string model;                          // path to a jfd3 .safetensors file (required)
+  int threads = 0;                            // [0, 256]; 0 = all hardware threads
+  double score_threshold = 0.5;               // [0, 1]                        (runtime)
+  int max_detections = 100;                   // [1, 300]                      (runtime)
+  double stretch_low_percent = 1.0;           // [0, 100), < high              (runtime)
+  double stretch_high_percent = 99.9;         // (0, 100], > low               (runtime)
   std::string input_size_policy = "stretch";  // stretch | letterbox | native
-  int input_width = 0;                   // fixed model input; 0 = from the frame; multiple of 32
-  int input_height = 0;                  //   (both 0 or both set), at most 4096
-  int max_pixels = 4096 * 4096;          // [1, 2^28]; larger frames are refused
+  int input_width = 0;           // fixed model input; 0 = from the frame; multiple of 32
+  int input_height = 0;          //   (both 0 or both set), at most 4096
+  int max_pixels = 4096 * 4096;  // [1, 2^28]; larger frames are refused
 
   // Input
-  int crop_top_rows = 0;                 // [0, 64] telemetry rows removed before detection
-  int crop_bottom_rows = 0;              // [0, 64]
-  bool lazy = false;                     // subscribe to the image only while an output is used
+  int crop_top_rows = 0;     // [0, 64] telemetry rows removed before detection
+  int crop_bottom_rows = 0;  // [0, 64]
+  bool lazy = false;         // subscribe to the image only while an output is used
 
   // Bearings
-  std::string target_frame;              // empty = the camera's optical frame
-  double tf_timeout = 0.05;              // [0, 1] s to wait for the transform at the image stamp
+  std::string target_frame;  // empty = the camera's optical frame
+  double tf_timeout = 0.05;  // [0, 1] s to wait for the transform at the image stamp
 
   // Outputs
-  bool publish_detection_image = true;   //                               (runtime)
-  bool publish_markers = true;           //                               (runtime)
-  double marker_lifetime = 0.5;          // [0.01, 60] s
-  double marker_length = 10.0;           // (0, 10000] m, length of the bearing arrows
+  bool publish_detection_image = true;  //                               (runtime)
+  bool publish_markers = true;          //                               (runtime)
+  double marker_lifetime = 0.5;         // [0.01, 60] s
+  double marker_length = 10.0;          // (0, 10000] m, length of the bearing arrows
 
   // Diagnostics
-  int stats_window = 100;                // [10, 10000] frames for p50 / p95 / max
-  double expected_rate = 0.0;            // [0, 1000] Hz; 0 = no rate expectation
-  double max_stamp_delay = 1.0;          // (0, 3600] s; stamp-to-publish above is a warning
+  int stats_window = 100;        // [10, 10000] frames for p50 / p95 / max
+  double expected_rate = 0.0;    // [0, 1000] Hz; 0 = no rate expectation
+  double max_stamp_delay = 1.0;  // (0, 3600] s; stamp-to-publish above is a warning
 };
 
 // Checks every field. For each one out of range, appends "name = value is out of range ...;

@@ -69,11 +69,12 @@ class Monitor {
         std::snprintf(best + n, sizeof(best) - n, " az %+.1f el %+.1f deg", d.azimuth * kRadToDeg,
                       d.elevation * kRadToDeg);
     }
-    std::printf("frame %4lu  stamp %.3f  %ux%u  %2zu det%s  proc %6.1f ms  wait %5.1f ms  "
-                "latency %6.1f ms  dropped %u\n",
-                static_cast<unsigned long>(frames_), msg->header.stamp.toSec(), msg->image_width,
-                msg->image_height, msg->detections.size(), best, msg->processing_ms,
-                msg->queue_wait_ms, msg->stamp_to_publish_ms, msg->frames_dropped);
+    std::printf(
+        "frame %4lu  stamp %.3f  %ux%u  %2zu det%s  proc %6.1f ms  wait %5.1f ms  "
+        "latency %6.1f ms  dropped %u\n",
+        static_cast<unsigned long>(frames_), msg->header.stamp.toSec(), msg->image_width,
+        msg->image_height, msg->detections.size(), best, msg->processing_ms, msg->queue_wait_ms,
+        msg->stamp_to_publish_ms, msg->frames_dropped);
     std::fflush(stdout);
   }
 
@@ -88,9 +89,10 @@ class Monitor {
   int summary() {
     std::lock_guard<std::mutex> lock(mutex_);
     if (frames_ == 0) {
-      std::printf("summary: no detection array received on %s. Is the detector running (see its "
-                  "log above) and the image topic right?\n",
-                  topic_.c_str());
+      std::printf(
+          "summary: no detection array received on %s. Is the detector running (see its "
+          "log above) and the image topic right?\n",
+          topic_.c_str());
       std::fflush(stdout);
       return 1;
     }

@@ -29,8 +29,6 @@
 #include <thread>
 #include <vector>
 
-#include <boost/make_shared.hpp>
-#include <boost/thread/recursive_mutex.hpp>
 #include <cv_bridge/cv_bridge.h>
 #include <diagnostic_updater/diagnostic_updater.h>
 #include <diagnostic_updater/publisher.h>
@@ -39,8 +37,6 @@
 #include <image_transport/camera_common.h>
 #include <image_transport/image_transport.h>
 #include <nodelet/nodelet.h>
-#include <opencv2/imgproc.hpp>
-#include <pluginlib/class_list_macros.hpp>
 #include <ros/ros.h>
 #include <sensor_msgs/CameraInfo.h>
 #include <sensor_msgs/Image.h>
@@ -48,6 +44,10 @@
 #include <tf2_ros/buffer.h>
 #include <tf2_ros/transform_listener.h>
 #include <visualization_msgs/MarkerArray.h>
+#include <boost/make_shared.hpp>
+#include <boost/thread/recursive_mutex.hpp>
+#include <opencv2/imgproc.hpp>
+#include <pluginlib/class_list_macros.hpp>
 
 #include "jfd3/detector.h"
 #include "jfd3/error.h"
@@ -76,7 +76,7 @@ enum Timing {
   kNumTimings
 };
 const char* const kTimingNames[kNumTimings] = {
-    "preprocess", "fdd",        "stem_fsgm",     "backbone",         "encoder",
+    "preprocess", "fdd",         "stem_fsgm",  "backbone",   "encoder",
     "decoder",    "postprocess", "processing", "queue_wait", "stamp_to_publish"};
 
 // A value from the parameter server, or `value` unchanged when absent. A present value of the
@@ -185,7 +185,7 @@ class DetectorNodelet : public nodelet::Nodelet {
   sensor_msgs::CameraInfoConstPtr info_;
   sensor_msgs::CameraInfoConstPtr info_used_;  // worker only: the info bearing_model_ was made of
   BearingModel bearing_model_;
-  std::string info_problem_;                   // worker only: why info_used_ gives no bearings
+  std::string info_problem_;  // worker only: why info_used_ gives no bearings
   std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
 
@@ -250,10 +250,11 @@ void DetectorNodelet::onInit() {
   const jfd3::ModelInfo& info = detector_->model_info();
   std::string classes;
   for (const auto& c : info.class_names) classes += (classes.empty() ? "" : ", ") + c;
-  NODELET_INFO("model %s: arch %s, %ld classes (%s), trained at %ldx%ld, %ld parameters, %d threads",
-               info.path.c_str(), info.arch.c_str(), static_cast<long>(info.num_classes),
-               classes.c_str(), static_cast<long>(info.input_w), static_cast<long>(info.input_h),
-               static_cast<long>(info.num_parameters), detector_->threads());
+  NODELET_INFO(
+      "model %s: arch %s, %ld classes (%s), trained at %ldx%ld, %ld parameters, %d threads",
+      info.path.c_str(), info.arch.c_str(), static_cast<long>(info.num_classes), classes.c_str(),
+      static_cast<long>(info.input_w), static_cast<long>(info.input_h),
+      static_cast<long>(info.num_parameters), detector_->threads());
 
   if (!params_.target_frame.empty()) {
     tf_buffer_.reset(new tf2_ros::Buffer());
@@ -261,10 +262,11 @@ void DetectorNodelet::onInit() {
   }
 
   min_rate_ = params_.expected_rate;
-  max_rate_ = params_.expected_rate > 0 ? params_.expected_rate
-                                        : std::numeric_limits<double>::infinity();
+  max_rate_ =
+      params_.expected_rate > 0 ? params_.expected_rate : std::numeric_limits<double>::infinity();
   input_diag_.reset(new diagnostic_updater::HeaderlessTopicDiagnostic(
-      "image", *updater_, diagnostic_updater::FrequencyStatusParam(&min_rate_, &max_rate_, 0.1, 10)));
+      "image", *updater_,
+      diagnostic_updater::FrequencyStatusParam(&min_rate_, &max_rate_, 0.1, 10)));
   output_diag_.reset(new diagnostic_updater::TopicDiagnostic(
       "detections", *updater_,
       diagnostic_updater::FrequencyStatusParam(&min_rate_, &max_rate_, 0.1, 10),
@@ -284,9 +286,8 @@ void DetectorNodelet::onInit() {
 void DetectorNodelet::start_diagnostics() {
   // Started last: the timer runs diagnose() on the callback thread, which must find onInit's
   // members complete (the updater itself is not thread-safe, and onInit runs on the manager's).
-  diag_timer_ = nh_.createWallTimer(ros::WallDuration(0.1), [this](const ros::WallTimerEvent&) {
-    updater_->update();
-  });
+  diag_timer_ = nh_.createWallTimer(ros::WallDuration(0.1),
+                                    [this](const ros::WallTimerEvent&) { updater_->update(); });
 }
 
 void DetectorNodelet::read_params() {
@@ -317,7 +318,8 @@ void DetectorNodelet::read_params() {
   for (const auto& msg : validate(p)) problems.push_back("~" + msg);
   for (const auto& msg : problems) NODELET_ERROR("parameter refused: %s", msg.c_str());
   if (p.model.empty())
-    NODELET_ERROR("~model is not set: pass the model file, e.g. model:=/path/to/jfd3_n.safetensors");
+    NODELET_ERROR(
+        "~model is not set: pass the model file, e.g. model:=/path/to/jfd3_n.safetensors");
 
   // The reconfigure server starts from the parameter server: give it the checked values.
   pnh_.setParam("score_threshold", p.score_threshold);
@@ -326,8 +328,8 @@ void DetectorNodelet::read_params() {
   pnh_.setParam("stretch_high_percent", p.stretch_high_percent);
   pnh_.setParam("publish_detection_image", p.publish_detection_image);
   pnh_.setParam("publish_markers", p.publish_markers);
-  runtime_ = Runtime{p.score_threshold,         p.stretch_low_percent, p.stretch_high_percent,
-                     p.max_detections,          p.publish_detection_image, p.publish_markers};
+  runtime_ = Runtime{p.score_threshold, p.stretch_low_percent,     p.stretch_high_percent,
+                     p.max_detections,  p.publish_detection_image, p.publish_markers};
 
   limits_.max_pixels = p.max_pixels;
   limits_.crop_top_rows = p.crop_top_rows;
@@ -417,11 +419,12 @@ void DetectorNodelet::reconfigure_cb(DetectorConfig& config, uint32_t level) {
                      config.stretch_high_percent,    config.max_detections,
                      config.publish_detection_image, config.publish_markers};
   if (level != ~0u && problems.empty())  // ~0 is the server's first call, with the start values
-    NODELET_INFO("dynamic_reconfigure: score_threshold %.3f, max_detections %d, stretch %.2f-%.2f "
-                 "%%, detection_image %s, markers %s",
-                 next.score_threshold, next.max_detections, next.stretch_low_percent,
-                 next.stretch_high_percent, next.publish_detection_image ? "on" : "off",
-                 next.publish_markers ? "on" : "off");
+    NODELET_INFO(
+        "dynamic_reconfigure: score_threshold %.3f, max_detections %d, stretch %.2f-%.2f "
+        "%%, detection_image %s, markers %s",
+        next.score_threshold, next.max_detections, next.stretch_low_percent,
+        next.stretch_high_percent, next.publish_detection_image ? "on" : "off",
+        next.publish_markers ? "on" : "off");
   runtime_ = next;
   runtime_changed_ = true;
 }
@@ -533,9 +536,9 @@ void DetectorNodelet::process(const Frame& frame, uint32_t dropped) {
     publish_detection_image(img.header, full, dets, rt);
 
   std::lock_guard<std::mutex> lock(stats_mutex_);
-  const double values[kNumTimings] = {t.preprocess, t.fdd,        t.stem_fsgm,   t.backbone,
-                                      t.encoder,    t.decoder,    t.postprocess, t.total(),
-                                      queue_wait_ms, stamp_to_publish_ms};
+  const double values[kNumTimings] = {
+      t.preprocess, t.fdd,         t.stem_fsgm, t.backbone,    t.encoder,
+      t.decoder,    t.postprocess, t.total(),   queue_wait_ms, stamp_to_publish_ms};
   for (int i = 0; i < kNumTimings; ++i) windows_[i].add(values[i]);
   ++processed_;
   last_encoding_ = img.encoding;
@@ -577,9 +580,10 @@ DetectorNodelet::BearingState DetectorNodelet::bearing_state(const sensor_msgs::
     if (!bearing_model_.set_camera_info(*info, &info_problem_))
       NODELET_WARN_THROTTLE(30, "no bearings: %s (%s)", info_problem_.c_str(), info_topic_.c_str());
     if (info->header.frame_id != header.frame_id)
-      NODELET_WARN_ONCE("camera_info frame_id '%s' differs from the image's '%s'; bearings use "
-                        "the image's",
-                        info->header.frame_id.c_str(), header.frame_id.c_str());
+      NODELET_WARN_ONCE(
+          "camera_info frame_id '%s' differs from the image's '%s'; bearings use "
+          "the image's",
+          info->header.frame_id.c_str(), header.frame_id.c_str());
     // Checked when the info changes only: cheap, and enough to catch a calibration made at
     // another resolution.
     if (info->width != 0 && info->height != 0 &&
@@ -602,8 +606,10 @@ DetectorNodelet::BearingState DetectorNodelet::bearing_state(const sensor_msgs::
                           : tf_buffer_->canTransform(params_.target_frame, header.frame_id,
                                                      header.stamp, ros::Duration(0), &why);
   if (!found) {
-    s.note = "no transform " + params_.target_frame + " <- '" + header.frame_id + "' at the image "
-             "stamp: " + why;
+    s.note = "no transform " + params_.target_frame + " <- '" + header.frame_id +
+             "' at the image "
+             "stamp: " +
+             why;
     return s;
   }
   try {
@@ -624,7 +630,8 @@ void DetectorNodelet::fill_bearings(const sensor_msgs::Image& img, std::vector<D
   *state = bearing_state(img, !dets.empty());
   if (state->source == "none") return;
   for (Detection& d : dets) {
-    const Vec3 ray = bearing_model_.optical_ray(0.5 * (d.x_min + d.x_max), 0.5 * (d.y_min + d.y_max));
+    const Vec3 ray =
+        bearing_model_.optical_ray(0.5 * (d.x_min + d.x_max), 0.5 * (d.y_min + d.y_max));
     Vec3 v = ray;
     AzEl angles;
     if (state->source == "target") {
@@ -732,9 +739,9 @@ void DetectorNodelet::publish_detection_image(const std_msgs::Header& header, co
 }
 
 void DetectorNodelet::reject(const sensor_msgs::Image& img, const std::string& why) {
-  NODELET_ERROR_THROTTLE(5, "frame rejected (%s, %ux%u '%s', stamp %.3f): %s",
-                         image_topic_.c_str(), img.width, img.height, img.encoding.c_str(),
-                         img.header.stamp.toSec(), why.c_str());
+  NODELET_ERROR_THROTTLE(5, "frame rejected (%s, %ux%u '%s', stamp %.3f): %s", image_topic_.c_str(),
+                         img.width, img.height, img.encoding.c_str(), img.header.stamp.toSec(),
+                         why.c_str());
   std::lock_guard<std::mutex> lock(stats_mutex_);
   ++rejected_;
   last_error_ = why;
@@ -788,9 +795,9 @@ void DetectorNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat
                                          : std::string("none yet"));
   stat.add("last error", last_error_.empty() ? std::string("none") : last_error_);
   if (!last_error_.empty()) stat.add("last error age [s]", (now - last_error_time_).toSec());
-  stat.add("bearings", last_bearing_.source + (last_bearing_.frame.empty()
-                                                   ? std::string()
-                                                   : " (" + last_bearing_.frame + ")"));
+  stat.add("bearings",
+           last_bearing_.source +
+               (last_bearing_.frame.empty() ? std::string() : " (" + last_bearing_.frame + ")"));
   if (!last_bearing_.note.empty()) stat.add("bearings note", last_bearing_.note);
   stat.add("stats window [frames]", params_.stats_window);
   for (int i = 0; i < kNumTimings; ++i) {
@@ -813,9 +820,9 @@ void DetectorNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat
   } else if (received == 0) {
     stat.summaryf(DiagnosticStatus::WARN, "no image received yet on %s", image_topic_.c_str());
   } else {
-    stat.summaryf(DiagnosticStatus::OK, "processing %dx%d %s: p50 %.1f ms, %u dropped",
-                  last_width_, last_height_, last_encoding_.c_str(),
-                  windows_[kProcessing].summary().p50, dropped);
+    stat.summaryf(DiagnosticStatus::OK, "processing %dx%d %s: p50 %.1f ms, %u dropped", last_width_,
+                  last_height_, last_encoding_.c_str(), windows_[kProcessing].summary().p50,
+                  dropped);
   }
   rejected_reported_ = rejected_;
   received_reported_ = received;

@@ -5,8 +5,8 @@
 #include <cstring>
 #include <vector>
 
-#include <opencv2/imgproc.hpp>
 #include <sensor_msgs/image_encodings.h>
+#include <opencv2/imgproc.hpp>
 
 namespace jfd3_ros {
 namespace {
@@ -47,8 +47,8 @@ cv::Mat image_to_mat(const sensor_msgs::Image& msg, const FrameLimits& limits, c
   const int64_t pixels = static_cast<int64_t>(msg.width) * msg.height;
   if (pixels > limits.max_pixels)
     throw FrameError("image " + size_text(msg.width, msg.height) + " has " +
-                     std::to_string(pixels) + " pixels, more than ~max_pixels = " +
-                     std::to_string(limits.max_pixels));
+                     std::to_string(pixels) +
+                     " pixels, more than ~max_pixels = " + std::to_string(limits.max_pixels));
   const size_t pixel_bytes = CV_ELEM_SIZE(type);
   const size_t row_bytes = static_cast<size_t>(msg.width) * pixel_bytes;
   if (msg.step < row_bytes)
@@ -61,8 +61,8 @@ cv::Mat image_to_mat(const sensor_msgs::Image& msg, const FrameLimits& limits, c
   const size_t expected = static_cast<size_t>(msg.step) * msg.height;
   if (msg.data.size() != expected)
     throw FrameError("data holds " + std::to_string(msg.data.size()) + " bytes, but step " +
-                     std::to_string(msg.step) + " x height " + std::to_string(msg.height) +
-                     " = " + std::to_string(expected));
+                     std::to_string(msg.step) + " x height " + std::to_string(msg.height) + " = " +
+                     std::to_string(expected));
   // Checked before any conversion, so a bad crop costs nothing.
   if (limits.crop_top_rows + limits.crop_bottom_rows >= static_cast<int64_t>(msg.height))
     throw FrameError("cropping " + std::to_string(limits.crop_top_rows) + " top and " +

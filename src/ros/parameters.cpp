@@ -30,7 +30,8 @@ void check_stretch(DetectorParams& p, const DetectorParams& d, std::vector<std::
   bool ok = check_range("stretch_low_percent", p.stretch_low_percent, 0.0, 100.0,
                         d.stretch_low_percent, problems, false, true);
   ok = check_range("stretch_high_percent", p.stretch_high_percent, 0.0, 100.0,
-                   d.stretch_high_percent, problems, true, false) && ok;
+                   d.stretch_high_percent, problems, true, false) &&
+       ok;
   if (ok && p.stretch_low_percent >= p.stretch_high_percent) {
     problems.push_back("stretch_low_percent = " + text(p.stretch_low_percent) +
                        " must be below stretch_high_percent = " + text(p.stretch_high_percent) +
@@ -78,8 +79,7 @@ std::vector<std::string> validate(DetectorParams& p) {
   check_range("marker_length", p.marker_length, 0.0, 10000.0, d.marker_length, problems, true);
   check_range("stats_window", p.stats_window, 10, 10000, d.stats_window, problems);
   check_range("expected_rate", p.expected_rate, 0.0, 1000.0, d.expected_rate, problems);
-  check_range("max_stamp_delay", p.max_stamp_delay, 0.0, 3600.0, d.max_stamp_delay, problems,
-              true);
+  check_range("max_stamp_delay", p.max_stamp_delay, 0.0, 3600.0, d.max_stamp_delay, problems, true);
   return problems;
 }
 

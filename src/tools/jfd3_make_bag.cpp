@@ -1,7 +1,8 @@
 // jfd3_make_bag: turn a video or an image sequence into a rosbag the detector can be played on.
 //
 //   jfd3_make_bag --video IR_DRONE_025.mp4 --out drone.bag --every 5 --rate 6
-//   jfd3_make_bag --images frames/ --out seq.bag --encoding mono16 --static-tf base_link 0 0 1 30 -10 0
+//   jfd3_make_bag --images frames/ --out seq.bag --encoding mono16 --static-tf base_link 0 0 1 30
+//   -10 0
 //
 // Writes sensor_msgs/Image on --topic and a pinhole sensor_msgs/CameraInfo beside it (same stamp
 // and frame_id, the topic's sibling "camera_info"), one pair per frame at --rate, and optionally
@@ -18,10 +19,6 @@
 #include <string>
 #include <vector>
 
-#include <boost/make_shared.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-#include <opencv2/videoio.hpp>
 #include <ros/message_traits.h>
 #include <rosbag/bag.h>
 #include <sensor_msgs/CameraInfo.h>
@@ -30,12 +27,17 @@
 #include <tf2/LinearMath/Matrix3x3.h>
 #include <tf2/LinearMath/Quaternion.h>
 #include <tf2_msgs/TFMessage.h>
+#include <boost/make_shared.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
 
 namespace fs = std::filesystem;
 
 namespace {
 
-const char* const kUsage = R"(usage: jfd3_make_bag --out FILE.bag (--video FILE | --images FILE_OR_DIR...) [options]
+const char* const kUsage =
+    R"(usage: jfd3_make_bag --out FILE.bag (--video FILE | --images FILE_OR_DIR...) [options]
 
 Input (one of):
   --video FILE          any video OpenCV can decode (e.g. the CC0 IR clips, H.264 MP4)
@@ -117,7 +119,8 @@ Options parse(int argc, char** argv) {
     } else if (a == "--video") {
       o.video = value(), ++i;
     } else if (a == "--images") {
-      while (i + 1 < argc && std::string(argv[i + 1]).rfind("--", 0) != 0) o.images.push_back(argv[++i]);
+      while (i + 1 < argc && std::string(argv[i + 1]).rfind("--", 0) != 0)
+        o.images.push_back(argv[++i]);
       if (o.images.empty()) fail("--images needs at least one file or folder");
     } else if (a == "--start") {
       o.start = positive_int(a, value(), 0), ++i;
@@ -173,7 +176,8 @@ Options parse(int argc, char** argv) {
   }
   if (o.out.empty()) fail("--out is required");
   if (o.video.empty() == o.images.empty()) fail("give exactly one of --video and --images");
-  if (o.topic.empty() || o.topic[0] != '/') fail("--topic must be an absolute name, e.g. /camera/image_raw");
+  if (o.topic.empty() || o.topic[0] != '/')
+    fail("--topic must be an absolute name, e.g. /camera/image_raw");
   return o;
 }
 
@@ -341,8 +345,8 @@ int main(int argc, char** argv) {
     if ((n + 1) % 100 == 0) std::cerr << "  " << n + 1 << "/" << total << " frames\n";
   }
   bag.close();
-  std::printf("wrote %s: %zu frames %dx%d %s at %.3g Hz (%.1f s) on %s%s%s\n", o.out.c_str(),
-              total, w, h, o.encoding.c_str(), rate, total / rate, o.topic.c_str(),
+  std::printf("wrote %s: %zu frames %dx%d %s at %.3g Hz (%.1f s) on %s%s%s\n", o.out.c_str(), total,
+              w, h, o.encoding.c_str(), rate, total / rate, o.topic.c_str(),
               o.camera_info ? (" + " + info_topic).c_str() : "",
               o.static_tf ? (", /tf_static " + o.tf_parent + " -> " + o.frame_id).c_str() : "");
   return 0;

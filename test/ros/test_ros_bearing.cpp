@@ -62,8 +62,8 @@ TEST(Bearing, DistortedPixelMapsBackToItsRay) {
       std::vector<cv::Point2d> pixel;
       cv::projectPoints(ray, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), K, D, pixel);
       const jfd3_ros::Vec3 want = jfd3_ros::normalized({ray[0].x, ray[0].y, ray[0].z});
-      expect_vec_near(model.optical_ray(pixel[0].x + 0.5, pixel[0].y + 0.5), want.x, want.y,
-                      want.z, 1e-4, "ax=" + std::to_string(ax) + " ay=" + std::to_string(ay));
+      expect_vec_near(model.optical_ray(pixel[0].x + 0.5, pixel[0].y + 0.5), want.x, want.y, want.z,
+                      1e-4, "ax=" + std::to_string(ax) + " ay=" + std::to_string(ay));
     }
   }
 }
@@ -94,7 +94,7 @@ TEST(Bearing, BodyAnglesFollowRep103) {
   using jfd3_ros::azimuth_elevation_body;
   EXPECT_NEAR(azimuth_elevation_body({1, 0, 0}).azimuth, 0, 1e-12);
   EXPECT_NEAR(azimuth_elevation_body({1, 0, 0}).elevation, 0, 1e-12);
-  EXPECT_NEAR(azimuth_elevation_body({0, 1, 0}).azimuth, 90 * kDeg, 1e-12);   // left
+  EXPECT_NEAR(azimuth_elevation_body({0, 1, 0}).azimuth, 90 * kDeg, 1e-12);    // left
   EXPECT_NEAR(azimuth_elevation_body({1, -1, 0}).azimuth, -45 * kDeg, 1e-12);  // right
   EXPECT_NEAR(azimuth_elevation_body({1, 0, 1}).elevation, 45 * kDeg, 1e-12);  // up
   EXPECT_NEAR(azimuth_elevation_body({0, 0, -1}).elevation, -90 * kDeg, 1e-12);

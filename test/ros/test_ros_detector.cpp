@@ -20,8 +20,6 @@
 #include <dynamic_reconfigure/Reconfigure.h>
 #include <gtest/gtest.h>
 #include <nodelet/NodeletList.h>
-#include <opencv2/core.hpp>
-#include <opencv2/imgproc.hpp>
 #include <ros/ros.h>
 #include <sensor_msgs/CameraInfo.h>
 #include <sensor_msgs/Image.h>
@@ -29,6 +27,8 @@
 #include <tf2/LinearMath/Quaternion.h>
 #include <tf2_ros/static_transform_broadcaster.h>
 #include <visualization_msgs/MarkerArray.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "jfd3_ros/DetectionArray.h"
 
@@ -82,8 +82,8 @@ sensor_msgs::ImagePtr mono8_msg(int h, int w, const std::string& frame_id, const
   return to_msg(scene8(h, w, seed), "mono8", frame_id, stamp);
 }
 
-sensor_msgs::CameraInfo camera_info(const std::string& frame_id, int w, int h, double fx,
-                                    double fy, double cx, double cy) {
+sensor_msgs::CameraInfo camera_info(const std::string& frame_id, int w, int h, double fx, double fy,
+                                    double cx, double cy) {
   sensor_msgs::CameraInfo info;
   info.header.frame_id = frame_id;
   info.width = w;
@@ -169,7 +169,8 @@ class Camera {
   // The detector is up when it subscribes to our image topic.
   bool wait_for_detector(double timeout = 60.0) {
     const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(timeout);
-    while (image_pub_.getNumSubscribers() == 0 || (detections_sub_ && detections_sub_.getNumPublishers() == 0)) {
+    while (image_pub_.getNumSubscribers() == 0 ||
+           (detections_sub_ && detections_sub_.getNumPublishers() == 0)) {
       if (ros::WallTime::now() > end || !ros::ok()) return false;
       ros::WallDuration(0.02).sleep();
     }
@@ -192,7 +193,8 @@ class Camera {
     return wait_for_stamp(img->header.stamp, timeout);
   }
 
-  jfd3_ros::DetectionArrayConstPtr wait_for_stamp(const ros::Time& stamp, double timeout = kTimeout) {
+  jfd3_ros::DetectionArrayConstPtr wait_for_stamp(const ros::Time& stamp,
+                                                  double timeout = kTimeout) {
     jfd3_ros::DetectionArrayConstPtr found;
     wait_until(mutex_, cv_, timeout, [&] {
       for (const auto& a : arrays_)
@@ -312,8 +314,8 @@ TEST_F(Nodelet, LoadsInTheManager) {
   nodelet::NodeletList list;
   ASSERT_TRUE(ros::service::waitForService("/manager/list", ros::Duration(kTimeout)));
   ASSERT_TRUE(ros::service::call("/manager/list", list));
-  for (const char* name : {"/cam_a/detector", "/cam_b/detector", "/cam_c/detector",
-                           "/cam_l/detector"}) {
+  for (const char* name :
+       {"/cam_a/detector", "/cam_b/detector", "/cam_c/detector", "/cam_l/detector"}) {
     EXPECT_NE(std::find(list.response.nodelets.begin(), list.response.nodelets.end(), name),
               list.response.nodelets.end())
         << name << " is not loaded in /manager";
@@ -335,8 +337,8 @@ TEST_F(Nodelet, FrameGivesAnArrayWithItsStampAndFrame) {
 
 TEST_F(Nodelet, EmptySceneGivesAnEmptyArray) {
   ASSERT_TRUE(graph->b.wait_for_detector());
-  auto img = to_msg(cv::Mat(128, 160, CV_8UC1, cv::Scalar(50)), "mono8", "cam_b_optical",
-                    ros::Time(0));
+  auto img =
+      to_msg(cv::Mat(128, 160, CV_8UC1, cv::Scalar(50)), "mono8", "cam_b_optical", ros::Time(0));
   const auto a = graph->b.detect(img);
   ASSERT_TRUE(a) << "an empty scene must still give an array";
   EXPECT_TRUE(a->detections.empty()) << "nothing scores 0.99 with the reference weights";
@@ -361,9 +363,14 @@ TEST_F(Nodelet, EachEncodingWorks) {
   const auto mono16_be = graph->a.detect(to_msg(wide, "mono16", f, ros::Time(0), true));
   const auto bgr8 = graph->a.detect(to_msg(bgr, "bgr8", f, ros::Time(0)));
   const auto rgb8 = graph->a.detect(to_msg(rgb, "rgb8", f, ros::Time(0)));
-  for (const auto& [name, a] : std::vector<std::pair<std::string, jfd3_ros::DetectionArrayConstPtr>>{
-           {"mono8", mono8}, {"mono16", mono16}, {"16UC1", u16}, {"mono16 big-endian", mono16_be},
-           {"bgr8", bgr8}, {"rgb8", rgb8}}) {
+  for (const auto& [name, a] :
+       std::vector<std::pair<std::string, jfd3_ros::DetectionArrayConstPtr>>{
+           {"mono8", mono8},
+           {"mono16", mono16},
+           {"16UC1", u16},
+           {"mono16 big-endian", mono16_be},
+           {"bgr8", bgr8},
+           {"rgb8", rgb8}}) {
     ASSERT_TRUE(a) << name << ": no array";
     SCOPED_TRACE(name);
     expect_sane_array(*a, 160, 128, 0.0f);
@@ -384,8 +391,8 @@ void expect_rejected(Camera& cam, const std::string& status_name, const std::str
   const double rejected = Diagnostics::number(before, "frames rejected");
   bad->header.stamp = cam.unique_stamp();
   cam.image_pub_.publish(bad);
-  const auto after = graph->diagnostics.wait_for(
-      status_name, [&](const diagnostic_msgs::DiagnosticStatus& s) {
+  const auto after =
+      graph->diagnostics.wait_for(status_name, [&](const diagnostic_msgs::DiagnosticStatus& s) {
         return Diagnostics::number(s, "frames rejected") > rejected;
       });
   ASSERT_FALSE(after.name.empty()) << "the bad frame (" << why << ") was not counted";
@@ -601,18 +608,21 @@ TEST_F(Nodelet, DiagnosticsCarryTheLatencyFields) {
           << stage << q;
   }
   EXPECT_GT(Diagnostics::number(s, "processing p50 [ms]"), 0.0);
-  EXPECT_GE(Diagnostics::number(s, "processing max [ms]"), Diagnostics::number(s, "processing p95 [ms]"));
-  EXPECT_GE(Diagnostics::number(s, "processing p95 [ms]"), Diagnostics::number(s, "processing p50 [ms]"));
-  for (const char* key : {"input rate [Hz]", "output rate [Hz]", "frames dropped", "frames received",
-                          "frames rejected", "last error", "model", "model arch", "model classes",
-                          "model input size", "threads", "bearings", "image topic"})
+  EXPECT_GE(Diagnostics::number(s, "processing max [ms]"),
+            Diagnostics::number(s, "processing p95 [ms]"));
+  EXPECT_GE(Diagnostics::number(s, "processing p95 [ms]"),
+            Diagnostics::number(s, "processing p50 [ms]"));
+  for (const char* key :
+       {"input rate [Hz]", "output rate [Hz]", "frames dropped", "frames received",
+        "frames rejected", "last error", "model", "model arch", "model classes", "model input size",
+        "threads", "bearings", "image topic"})
     EXPECT_EQ(Diagnostics::value(s, key).rfind("<missing", 0), std::string::npos) << key;
   EXPECT_EQ(Diagnostics::value(s, "threads"), "2");
   EXPECT_EQ(Diagnostics::value(s, "image topic"), "/cam_a/image_raw");
   // The standard topic diagnostics: rates and the stamp delay of the output.
-  const auto out = graph->diagnostics.wait_for(
-      "cam_a/detector: detections topic status",
-      [](const diagnostic_msgs::DiagnosticStatus&) { return true; });
+  const auto out =
+      graph->diagnostics.wait_for("cam_a/detector: detections topic status",
+                                  [](const diagnostic_msgs::DiagnosticStatus&) { return true; });
   ASSERT_FALSE(out.name.empty());
   std::string keys;
   bool has_delay = false;
@@ -621,9 +631,9 @@ TEST_F(Nodelet, DiagnosticsCarryTheLatencyFields) {
     has_delay = has_delay || kv.key.find("imestamp delay") != std::string::npos;
   }
   EXPECT_TRUE(has_delay) << "TimeStampStatus reports the stamp delay; keys: " << keys;
-  const auto in = graph->diagnostics.wait_for(
-      "cam_a/detector: image topic status",
-      [](const diagnostic_msgs::DiagnosticStatus&) { return true; });
+  const auto in =
+      graph->diagnostics.wait_for("cam_a/detector: image topic status",
+                                  [](const diagnostic_msgs::DiagnosticStatus&) { return true; });
   EXPECT_FALSE(in.name.empty());
 }
 
@@ -659,10 +669,11 @@ TEST_F(Nodelet, FramesFasterThanProcessingAreDroppedNotQueued) {
   // The newest frame is always processed: nothing replaces it.
   const auto last = a.wait_for_stamp(frames.back()->header.stamp, 60.0);
   ASSERT_TRUE(last) << "the last frame of the burst was never processed";
-  const auto after = graph->diagnostics.wait_for(status, [&](const diagnostic_msgs::DiagnosticStatus& s) {
-    return idle(s) &&
-           Diagnostics::number(s, "frames received") > Diagnostics::number(base, "frames received");
-  });
+  const auto after =
+      graph->diagnostics.wait_for(status, [&](const diagnostic_msgs::DiagnosticStatus& s) {
+        return idle(s) && Diagnostics::number(s, "frames received") >
+                              Diagnostics::number(base, "frames received");
+      });
   ASSERT_FALSE(after.name.empty());
 
   std::vector<jfd3_ros::DetectionArrayConstPtr> burst;
@@ -770,11 +781,11 @@ TEST(Bag, LaunchPlaysTheBagThroughTheDetector) {
         last_array = ros::WallTime::now();
         cv.notify_all();
       });
-  ros::Subscriber img = nh.subscribe<sensor_msgs::Image>(
-      "/camera/image_raw", 100, [&](const sensor_msgs::ImageConstPtr& m) {
-        std::lock_guard<std::mutex> lock(mutex);
-        image_stamps.push_back(m->header.stamp);
-      });
+  ros::Subscriber img = nh.subscribe<sensor_msgs::Image>("/camera/image_raw", 100,
+                                                         [&](const sensor_msgs::ImageConstPtr& m) {
+                                                           std::lock_guard<std::mutex> lock(mutex);
+                                                           image_stamps.push_back(m->header.stamp);
+                                                         });
   // The bag: 12 mono16 frames at 4 Hz from t = 1600000000 s (CMakeLists.txt).
   const int frames = 12;
   const ros::Time t0(1600000000.0), t_last = t0 + ros::Duration((frames - 1) / 4.0);
@@ -827,7 +838,8 @@ TEST(Measure, StreamLatencyAndDrops) {
   const size_t warm = cam.arrays().size();
   const uint32_t dropped_before = cam.arrays().back()->frames_dropped;
   std::vector<sensor_msgs::ImagePtr> pool;
-  for (int i = 0; i < 8; ++i) pool.push_back(mono8_msg(h, w, "camera_optical_frame", ros::Time(0), 10 + i));
+  for (int i = 0; i < 8; ++i)
+    pool.push_back(mono8_msg(h, w, "camera_optical_frame", ros::Time(0), 10 + i));
   ros::WallRate rate(hz);
   const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(duration);
   int published = 0;
@@ -849,8 +861,8 @@ TEST(Measure, StreamLatencyAndDrops) {
     latency.push_back(a.stamp_to_publish_ms);
     processing.push_back(a.processing_ms);
     wait.push_back(a.queue_wait_ms);
-    const float st[7] = {a.preprocess_ms, a.fdd_ms, a.stem_fsgm_ms, a.backbone_ms,
-                         a.encoder_ms, a.decoder_ms, a.postprocess_ms};
+    const float st[7] = {a.preprocess_ms, a.fdd_ms,     a.stem_fsgm_ms,  a.backbone_ms,
+                         a.encoder_ms,    a.decoder_ms, a.postprocess_ms};
     for (int k = 0; k < 7; ++k) stages[k] += st[k];
   }
   auto q = [](std::vector<float> v, double p) {
@@ -861,17 +873,18 @@ TEST(Measure, StreamLatencyAndDrops) {
   const size_t n = processing.size();
   ASSERT_GT(n, 0u);
   const uint32_t dropped = all.back()->frames_dropped - dropped_before;
-  std::printf("\n%dx%d mono8 at %.1f Hz for %.0f s: %d published, %zu processed, %u dropped "
-              "(%.1f %%)\n", w, h, hz, duration, published, n, dropped,
-              100.0 * dropped / published);
+  std::printf(
+      "\n%dx%d mono8 at %.1f Hz for %.0f s: %d published, %zu processed, %u dropped "
+      "(%.1f %%)\n",
+      w, h, hz, duration, published, n, dropped, 100.0 * dropped / published);
   std::printf("  stamp to publish  p50 %.1f  p95 %.1f  max %.1f ms\n", q(latency, 0.5),
               q(latency, 0.95), q(latency, 1.0));
   std::printf("  processing        p50 %.1f  p95 %.1f  max %.1f ms\n", q(processing, 0.5),
               q(processing, 0.95), q(processing, 1.0));
   std::printf("  queue wait        p50 %.1f  p95 %.1f  max %.1f ms\n", q(wait, 0.5), q(wait, 0.95),
               q(wait, 1.0));
-  const char* names[7] = {"preprocess", "fdd", "stem_fsgm", "backbone", "encoder", "decoder",
-                          "postprocess"};
+  const char* names[7] = {"preprocess", "fdd",     "stem_fsgm",  "backbone",
+                          "encoder",    "decoder", "postprocess"};
   std::printf("  mean per stage   ");
   for (int k = 0; k < 7; ++k) std::printf(" %s %.1f", names[k], stages[k] / n);
   std::printf(" ms\n\n");

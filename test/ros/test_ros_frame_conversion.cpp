@@ -128,7 +128,8 @@ TEST(FrameConversion, CropRemovesTelemetryRows) {
 
 TEST(FrameConversion, DisplayStretchesSixteenBit) {
   cv::Mat frame(4, 25, CV_16UC1);
-  for (int i = 0; i < 100; ++i) frame.at<uint16_t>(i / 25, i % 25) = static_cast<uint16_t>(1000 + 10 * i);
+  for (int i = 0; i < 100; ++i)
+    frame.at<uint16_t>(i / 25, i % 25) = static_cast<uint16_t>(1000 + 10 * i);
   cv::Mat out;
   jfd3_ros::display_bgr(frame, 1.0, 99.0, out);
   ASSERT_EQ(out.type(), CV_8UC3);

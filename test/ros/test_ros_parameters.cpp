@@ -53,8 +53,9 @@ TEST(Parameters, StretchLowMustBeBelowHigh) {
   p.stretch_high_percent = 100;  // the closed end
   p.stretch_low_percent = 0;
   EXPECT_TRUE(jfd3_ros::validate(p).empty());
-  p.stretch_low_percent = 100;   // the open end
-  EXPECT_TRUE(mentions(jfd3_ros::validate(p), "stretch_low_percent = 100 is out of range [0, 100)"));
+  p.stretch_low_percent = 100;  // the open end
+  EXPECT_TRUE(
+      mentions(jfd3_ros::validate(p), "stretch_low_percent = 100 is out of range [0, 100)"));
 }
 
 TEST(Parameters, FixedInputSizeIsBothOrNeitherAndMultiplesOf32) {
