@@ -54,12 +54,13 @@ inline void accumulate_row(const float* xc, const Geometry& g, const Conv2dParam
   }
 }
 
+// y = post_scale·act(y + bias) + post_bias over one output row, vectorised.
 void apply_epilogue(const Epilogue& epi, float bias, float* y, int64_t n) {
-  if (epi.act == Act::kNone && epi.post_scale == 1.0f && epi.post_bias == 0.0f) {
-    for (int64_t k = 0; k < n; ++k) y[k] += bias;
-    return;
+  for (int64_t k = 0; k < n; ++k) y[k] += bias;
+  activate_inplace(epi.act, y, n);
+  if (epi.post_scale != 1.0f || epi.post_bias != 0.0f) {
+    for (int64_t k = 0; k < n; ++k) y[k] = epi.post_scale * y[k] + epi.post_bias;
   }
-  for (int64_t k = 0; k < n; ++k) y[k] = epi(y[k] + bias);
 }
 
 // Y[m, n] = W[m, k] · X[k, n] (row-major, with row strides), then the epilogue per row.

@@ -22,28 +22,6 @@ constexpr int64_t kMaxPackedFloats = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float
 // hand-off costs more than the work (the decoder heads have out = 1 or 4).
 constexpr int64_t kMinMacsPerTask = 1 << 16;
 
-// The activation over a contiguous block, with Eigen's vectorised exp for the logistic ones (the
-// scalar expf dominated the decoder's profile); same formulas as activate().
-void activate_block(Act act, float* v, int64_t n) {
-  Eigen::Map<Eigen::ArrayXf> a(v, n);
-  switch (act) {
-    case Act::kNone:
-      return;
-    case Act::kReLU:
-      a = a.max(0.0f);
-      return;
-    case Act::kSiLU:
-      a = a * (1.0f + (-a).exp()).inverse();
-      return;
-    case Act::kSigmoid:
-      a = (1.0f + (-a).exp()).inverse();
-      return;
-    case Act::kGELU:
-      activate_inplace(act, v, n);
-      return;
-  }
-}
-
 void check(ConstTensorView x, const LinearWeights& w, ConstTensorView y, const char* where) {
   if (x.rank() != 2 || y.rank() != 2 || x.dim(1) != w.in_features() ||
       y.dim(1) != w.out_features() || x.dim(0) != y.dim(0) || w.bias.numel() != w.out_features()) {
@@ -128,7 +106,7 @@ void linear(ConstTensorView x, const LinearWeights& w, Act act, TensorView y, Th
             Y.noalias() += X * W.transpose();
           }
         }
-        activate_block(act, y.data() + begin * out, n * out);
+        activate_inplace(act, y.data() + begin * out, n * out);
       },
       grain);
 }

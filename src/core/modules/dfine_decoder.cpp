@@ -111,10 +111,6 @@ inline float logit_eps(float x) {
   return std::log(std::max(x, kLogitEps) / std::max(1.0f - x, kLogitEps));
 }
 
-// trace_put that builds the name's std::string only when tracing: the frame loop allocates nothing.
-inline void put(Trace* trace, const char* name, ConstTensorView v) {
-  if (trace != nullptr) trace_put(trace, name, v);
-}
 
 // Rows [r0, r0 + n) of a [rows, D] table.
 TensorView rows(Tensor& t, int64_t r0, int64_t n) {
@@ -512,11 +508,11 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
   // --- Query selection (§2.6.1) ---
   map_to_tokens(p4.data(), kHidden, n4, m.memory.data());                 // [n4, 128]
   map_to_tokens(p5.data(), kHidden, n5, m.memory.data() + n4 * kHidden);  // [n5, 128]
-  put(trace, "dec.memory", m.memory);
+  trace_put(trace, "dec.memory", m.memory);
   pool.parallel_for(
       t_count, [&](int64_t b, int64_t e) { m.token_rows(b, e - b); }, 64);
-  put(trace, "dec.enc_output", m.enc_out);
-  put(trace, "dec.enc_logits", m.enc_logits);
+  trace_put(trace, "dec.enc_output", m.enc_out);
+  trace_put(trace, "dec.enc_logits", m.enc_logits);
   topk(m.enc_best.data(), t_count, q_count, m.idx.data(), m.topk_scratch.data());
   pool.parallel_for(
       q_count, [&](int64_t b, int64_t e) { m.selection_rows(b, e - b); }, 16);
@@ -542,8 +538,8 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
       trace_put(trace, name + ".box", i == kLayers - 1 ? boxes.view() : m.ref.view());
     }
   }
-  put(trace, "dec.logits", logits);
-  put(trace, "dec.boxes", boxes);
+  trace_put(trace, "dec.logits", logits);
+  trace_put(trace, "dec.boxes", boxes);
 }
 
 }  // namespace jfd3

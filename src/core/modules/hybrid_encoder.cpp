@@ -151,10 +151,6 @@ struct RepNCSPELAN4 {
   }
 };
 
-// trace_put that builds the name's std::string only when tracing: the frame loop allocates nothing.
-inline void put(Trace* trace, const char* name, ConstTensorView v) {
-  if (trace != nullptr) trace_put(trace, name, v);
-}
 
 // [C, N] map planes -> [N, C] token rows, and back.
 void map_to_tokens(const float* map, int64_t c, int64_t n, float* tokens) {
@@ -282,8 +278,8 @@ void HybridEncoder::forward(ConstTensorView c4, ConstTensorView c5, Tensor& p4, 
   const TensorView s4 = channels(m.cat4, kHidden, kHidden);  // S4 lives in the concat buffer
   m.input_proj[0].forward(c4, s4, pool);
   m.input_proj[1].forward(c5, m.s5.view(), pool);
-  put(trace, "enc.S4", s4);
-  put(trace, "enc.S5", m.s5);
+  trace_put(trace, "enc.S4", s4);
+  trace_put(trace, "enc.S5", m.s5);
 
   // AIFI: one post-norm transformer layer over the h5·w5 tokens of S5.
   map_to_tokens(m.s5.data(), kHidden, n5, m.tokens.data());      // [n5, 128]
@@ -293,7 +289,7 @@ void HybridEncoder::forward(ConstTensorView c4, ConstTensorView c5, Tensor& p4, 
   linear(m.ffn, m.linear2, Act::kNone, m.attn.view(), pool);     // [n5, 128]
   layer_norm(m.tokens, m.attn, m.norm2, m.tokens.view(), pool);  // t = LN2(t + FFN)
   tokens_to_map(m.tokens.data(), kHidden, n5, m.aifi.data());    // [128, h5, w5]
-  put(trace, "enc.aifi", m.aifi);
+  trace_put(trace, "enc.aifi", m.aifi);
 
   // Top-down: Y5 straight into the bottom-up concat, its ×2 upsampling into the top-down one.
   const TensorView y5 = channels(m.cat5, kHidden, kHidden);
@@ -307,8 +303,8 @@ void HybridEncoder::forward(ConstTensorView c4, ConstTensorView c5, Tensor& p4, 
   m.scdown_cv2.forward(m.scdown, channels(m.cat5, 0, kHidden), pool);
   p5.reshape(Shape{kHidden, m.h5, m.w5});
   m.pan.forward(m.cat5, p5.view(), pool);
-  put(trace, "enc.P4", p4);
-  put(trace, "enc.P5", p5);
+  trace_put(trace, "enc.P4", p4);
+  trace_put(trace, "enc.P5", p5);
 }
 
 }  // namespace jfd3
