@@ -150,12 +150,13 @@ add_library(jfd3_ros_support STATIC
   src/ros/parameters.cpp
 )
 set_target_properties(jfd3_ros_support PROPERTIES POSITION_INDEPENDENT_CODE ON)
-target_include_directories(jfd3_ros_support PUBLIC include ${catkin_INCLUDE_DIRS})
+target_include_directories(jfd3_ros_support PUBLIC include PRIVATE ${catkin_INCLUDE_DIRS})
 target_link_libraries(jfd3_ros_support PUBLIC jfd3_core ${catkin_LIBRARIES})
 target_compile_options(jfd3_ros_support PRIVATE ${JFD3_WARNINGS})
 
 add_library(jfd3_ros_nodelet src/ros/detector_nodelet.cpp)
 target_link_libraries(jfd3_ros_nodelet jfd3_ros_support jfd3_core ${catkin_LIBRARIES})
+target_include_directories(jfd3_ros_nodelet PRIVATE ${catkin_INCLUDE_DIRS})
 add_dependencies(jfd3_ros_nodelet ${PROJECT_NAME}_gencfg ${${PROJECT_NAME}_EXPORTED_TARGETS}
                  ${catkin_EXPORTED_TARGETS})
 target_compile_options(jfd3_ros_nodelet PRIVATE ${JFD3_WARNINGS})
@@ -172,6 +173,7 @@ add_dependencies(jfd3_ros_detector_node jfd3_ros_nodelet)
 add_executable(jfd3_ros_detection_monitor src/ros/detection_monitor.cpp)
 set_target_properties(jfd3_ros_detection_monitor PROPERTIES OUTPUT_NAME detection_monitor)
 target_link_libraries(jfd3_ros_detection_monitor jfd3_ros_support ${catkin_LIBRARIES})
+target_include_directories(jfd3_ros_detection_monitor PRIVATE ${catkin_INCLUDE_DIRS})
 target_compile_definitions(jfd3_ros_detection_monitor PRIVATE
   JFD3_REFERENCE_MODEL="${CMAKE_CURRENT_BINARY_DIR}/golden/reference_model.safetensors")
 add_dependencies(jfd3_ros_detection_monitor ${${PROJECT_NAME}_EXPORTED_TARGETS})
@@ -267,6 +269,7 @@ if(CATKIN_ENABLE_TESTING)
                     test_ros_parameters)
     catkin_add_gtest(${test_name} test/ros/${test_name}.cpp)
     target_link_libraries(${test_name} jfd3_ros_support gtest_main)
+    target_include_directories(${test_name} PRIVATE ${catkin_INCLUDE_DIRS})
     target_compile_options(${test_name} PRIVATE ${JFD3_WARNINGS})
   endforeach()
 
