@@ -48,7 +48,7 @@ def train_one_epoch(model, criterion, loader, optimizer, scheduler, ema, device,
     criterion.train()
     sums: Dict[str, float] = {}
     count = 0
-    t_last = time.time()
+    t_last, cpu_last = time.time(), time.process_time()
     for blur, clear, targets in loader:
         if max_steps is not None and state["step"] >= max_steps:
             break
@@ -69,11 +69,13 @@ def train_one_epoch(model, criterion, loader, optimizer, scheduler, ema, device,
         optimizer.step()
         if ema is not None:
             ema.update(model)
-        now = time.time()
+        now, cpu_now = time.time(), time.process_time()
+        # cpu_sec_per_img: process CPU time (all threads); on a shared machine wall time lies, and
+        # cpu/threads is what the step would take with the cores to itself.
         record = {"loss": float(loss), "grad_norm": grad_norm, "lr": optimizer.param_groups[-1]["lr"],
                   "lr_factor": lr_factor, "sec_per_img": (now - t_last) / blur.shape[0],
-                  "images": blur.shape[0]}
-        t_last = now
+                  "cpu_sec_per_img": (cpu_now - cpu_last) / blur.shape[0], "images": blur.shape[0]}
+        t_last, cpu_last = now, cpu_now
         # Per base term, summed over all outputs (final, aux, pre, enc, dn), weighted as in the total.
         for k, v in losses.items():
             base = "_".join(k.split("_")[:2])

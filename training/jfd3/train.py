@@ -105,7 +105,7 @@ def fmt_time(seconds: float) -> str:
 # Curves
 # ---------------------------------------------------------------------------------------------------------
 CSV_FIELDS = ["step", "epoch", "lr", "loss", "loss_mal", "loss_bbox", "loss_giou", "loss_fgl", "loss_ddf",
-              "loss_deblur", "loss_BR", "grad_norm", "sec_per_img"]
+              "loss_deblur", "loss_BR", "grad_norm", "sec_per_img", "cpu_sec_per_img"]
 
 
 def plot_curves(csv_path: str, png_path: str) -> bool:
@@ -175,6 +175,22 @@ def load_checkpoint(path: str, model, ema, optimizer, scheduler) -> Dict:
     return ckpt["state"]
 
 
+def init_weights(model, path: str) -> None:
+    """Start from a .safetensors (e.g. an earlier run's export) or a .pth/.pt state_dict (DEIM/D-FINE
+    style: "ema"."module" or "model" preferred): every tensor whose name and shape match is loaded;
+    the rest (e.g. FSGM, or other class counts) keep their initialisation."""
+    if path.endswith(".safetensors"):
+        from .safetensors_io import load_safetensors
+        tensors, _ = load_safetensors(path)
+    else:
+        obj = torch.load(path, map_location="cpu")
+        tensors = (obj.get("ema") or {}).get("module") or obj.get("model") or obj
+    own = model.state_dict()
+    take = {k: v for k, v in tensors.items() if k in own and tuple(own[k].shape) == tuple(v.shape)}
+    model.load_state_dict(take, strict=False)
+    log(f"init_from {path}: {len(take)}/{len(own)} tensors loaded")
+
+
 def _unwrap(model):
     return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
 
@@ -228,7 +244,12 @@ def run(cfg: Dict, out_dir: str, resume: bool = False) -> Dict:
         lcfg["lambda_switch_step"] = int(switch * total_steps) if switch < 1 else int(switch * steps_per_epoch)
     criterion = build_criterion(lcfg, len(class_names), dual, distributed)
 
-    model = build_model(cfg["model"]).to(device)
+    mcfg = dict(cfg["model"])
+    init_from = mcfg.pop("init_from", None)
+    model = build_model(mcfg)
+    if init_from and not (resume and os.path.exists(os.path.join(out_dir, "checkpoint.pt"))):
+        init_weights(model, init_from if os.path.isabs(init_from) else os.path.join(REPO_ROOT, init_from))
+    model = model.to(device)
     if rt.get("channels_last", True):
         model = model.to(memory_format=torch.channels_last)
     ema = build_ema(model, cfg["ema"])

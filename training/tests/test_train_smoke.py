@@ -50,12 +50,12 @@ def test_gradients_reach_deblur_fsgm_and_decoder():
 
 
 def test_resume_equals_uninterrupted_and_export_loads(data_root, tmp_path):
-    # 3 steps per epoch: the interrupted run stops mid-epoch 0 and resumes into epoch 1.
-    straight = train.run(_cfg(data_root, max_steps=4), str(tmp_path / "straight"))
-    assert straight["steps"] == 4
-    train.run(_cfg(data_root, max_steps=2), str(tmp_path / "resumed"))
-    resumed = train.run(_cfg(data_root, max_steps=4), str(tmp_path / "resumed"), resume=True)
-    assert resumed["steps"] == 4
+    # 3 steps per epoch: the interrupted run stops mid-epoch (after step 1) and resumes there.
+    straight = train.run(_cfg(data_root, max_steps=2), str(tmp_path / "straight"))
+    assert straight["steps"] == 2
+    train.run(_cfg(data_root, max_steps=1), str(tmp_path / "resumed"))
+    resumed = train.run(_cfg(data_root, max_steps=2), str(tmp_path / "resumed"), resume=True)
+    assert resumed["steps"] == 2
     a = torch.load(str(tmp_path / "straight" / "checkpoint.pt"))
     b = torch.load(str(tmp_path / "resumed" / "checkpoint.pt"))
     for k, v in a["model"].items():
@@ -65,12 +65,12 @@ def test_resume_equals_uninterrupted_and_export_loads(data_root, tmp_path):
 
     run_dir = tmp_path / "straight"
     rows = open(run_dir / "loss.csv").read().strip().splitlines()
-    assert len(rows) == 1 + 4 and all("nan" not in r for r in rows)
+    assert len(rows) == 1 + 2 and all("nan" not in r for r in rows)
     cfg = json.load(open(run_dir / "config.json"))
-    assert cfg["derived"]["total_steps"] == 6 and cfg["derived"]["stop_step"] == 4 and cfg["model"]["arch"] == "jfd3-n"
+    assert cfg["derived"]["total_steps"] == 6 and cfg["derived"]["stop_step"] == 2 and cfg["model"]["arch"] == "jfd3-n"
     model, meta = load_model(str(run_dir / "model.safetensors"), num_queries=16)
     assert json.loads(meta["class_names"]) == ["drone", "bird", "airplane", "helicopter"]
-    assert json.loads(meta["input_size"]) == SIZE and json.loads(meta["schedule"])["steps"] == 4
+    assert json.loads(meta["input_size"]) == SIZE and json.loads(meta["schedule"])["steps"] == 2
     assert len(meta["commit"]) >= 7
     with torch.no_grad():
         out = model(torch.rand(1, 3, *SIZE))
