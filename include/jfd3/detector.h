@@ -24,23 +24,23 @@ namespace jfd3 {
 
 struct DetectorOptions {
   std::string model_path;
-  int threads = 0;                // 0 = all hardware threads
-  float score_threshold = 0.0f;   // detections below are dropped
-  int max_detections = 100;       // top-K after sorting by score (the model gives at most 300)
+  int threads = 0;               // 0 = all hardware threads
+  float score_threshold = 0.0f;  // detections below are dropped
+  int max_detections = 100;      // top-K after sorting by score (the model gives at most 300)
   PreprocessOptions preprocess;
 };
 
 struct Detection {
   float x_min, y_min, x_max, y_max;  // frame pixels, clipped to the frame
-  float score;                        // [0, 1]
+  float score;                       // [0, 1]
   int class_id;
 };
 
 struct DetectionResult {
   std::vector<Detection> detections;  // descending score
   StageTimes times;
-  int64_t frame_w = 0, frame_h = 0;   // the frame as given
-  int64_t input_w = 0, input_h = 0;   // the model input it became
+  int64_t frame_w = 0, frame_h = 0;  // the frame as given
+  int64_t input_w = 0, input_h = 0;  // the model input it became
 };
 
 class Detector {

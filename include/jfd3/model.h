@@ -25,14 +25,14 @@ namespace jfd3 {
 // What the model file's metadata says (DESIGN.md "Weights").
 struct ModelInfo {
   std::string path;
-  std::string arch;                       // "jfd3-n" | "jfd3-n-fdd" | "deim-n"
+  std::string arch;  // "jfd3-n" | "jfd3-n-fdd" | "deim-n"
   int64_t num_classes = 0;
-  std::vector<std::string> class_names;   // num_classes entries
-  int64_t input_h = 640, input_w = 640;   // the size it was trained at
+  std::vector<std::string> class_names;  // num_classes entries
+  int64_t input_h = 640, input_w = 640;  // the size it was trained at
   Act activation = Act::kSiLU;
   std::string hpf_mode = "hard";
   std::string trained_on;
-  int64_t num_parameters = 0;             // tensors of the file, all elements
+  int64_t num_parameters = 0;  // tensors of the file, all elements
 };
 
 // Wall time of each stage of one frame [ms] (DESIGN.md "Timing").

@@ -30,8 +30,8 @@ struct PreprocessOptions {
   double stretch_low_percent = 1.0;    // 16-bit / float stretch, percent of pixels below black
   double stretch_high_percent = 99.9;  // ... and below white
   ResizePolicy resize = ResizePolicy::kStretch;
-  int64_t input_h = 0, input_w = 0;    // a fixed model input size; 0 = from the frame
-  int64_t max_pixels = 4096 * 4096;    // larger frames are refused (a corrupt header, not a camera)
+  int64_t input_h = 0, input_w = 0;  // a fixed model input size; 0 = from the frame
+  int64_t max_pixels = 4096 * 4096;  // larger frames are refused (a corrupt header, not a camera)
 };
 
 // x_frame = x_input · scale_x + offset_x (same for y).

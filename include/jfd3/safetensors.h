@@ -74,7 +74,6 @@ class SafetensorsFile {
   // require() + to_float().
   std::vector<float> read_float(const std::string& name, const std::vector<int64_t>& shape) const;
 
- 
   // Move-only: the records point into bytes_, whose buffer a move keeps and a copy would not.
   SafetensorsFile(SafetensorsFile&&) = default;
   SafetensorsFile& operator=(SafetensorsFile&&) = default;

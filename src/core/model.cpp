@@ -38,7 +38,8 @@ ModelInfo read_info(const SafetensorsFile& f) {
   const auto& meta = f.metadata();
   const auto get = [&](const std::string& key) -> std::string {
     const auto it = meta.find(key);
-    if (it == meta.end()) throw Error(f.origin(), "metadata has no '" + key + "': not a jfd3 model");
+    if (it == meta.end())
+      throw Error(f.origin(), "metadata has no '" + key + "': not a jfd3 model");
     return it->second;
   };
   if (get("format") != "jfd3") {
@@ -46,7 +47,8 @@ ModelInfo read_info(const SafetensorsFile& f) {
   }
   info.arch = get("arch");
   if (info.arch != "jfd3-n" && info.arch != "jfd3-n-fdd" && info.arch != "deim-n") {
-    throw Error(f.origin(), "unknown arch '" + info.arch + "' (expected jfd3-n, jfd3-n-fdd or deim-n)");
+    throw Error(f.origin(),
+                "unknown arch '" + info.arch + "' (expected jfd3-n, jfd3-n-fdd or deim-n)");
   }
   try {
     info.num_classes = std::stoll(get("num_classes"));
@@ -75,8 +77,9 @@ ModelInfo read_info(const SafetensorsFile& f) {
     const nlohmann::json hpf = meta_json(f, "hpf");
     info.hpf_mode = hpf.value("mode", "hard");
     if (info.hpf_mode != "hard") {
-      throw Error(f.origin(), "hpf mode '" + info.hpf_mode + "' is not supported by the engine "
-                              "(only the official hard mask)");
+      throw Error(f.origin(), "hpf mode '" + info.hpf_mode +
+                                  "' is not supported by the engine "
+                                  "(only the official hard mask)");
     }
   }
   info.trained_on = meta.count("trained_on") ? meta.at("trained_on") : "";
@@ -167,8 +170,8 @@ void Jfd3Model::prepare(int64_t h, int64_t w) {
 void Jfd3Model::forward(ConstTensorView x, ThreadPool& pool, StageTimes* times, Trace* trace) {
   Impl& m = *impl_;
   if (x.shape() != Shape{3, m.h, m.w}) {
-    throw Error("Jfd3Model", "input " + x.shape().str() + " but prepared for " +
-                                 Shape{3, m.h, m.w}.str());
+    throw Error("Jfd3Model",
+                "input " + x.shape().str() + " but prepared for " + Shape{3, m.h, m.w}.str());
   }
   StageTimes local;
   StageTimes& t = times ? *times : local;

@@ -113,8 +113,9 @@ InputMapping Preprocessor::run(const cv::Mat& frame, Tensor& out) {
   const int type = frame.type();
   const bool grey = type == CV_8UC1 || type == CV_16UC1 || type == CV_32FC1;
   if (!grey && type != CV_8UC3) {
-    throw Error("preprocess", "unsupported pixel format " + mat_type_name(frame) +
-                                  ": expected 8-bit grey or BGR, 16-bit grey, or 32-bit float grey");
+    throw Error("preprocess",
+                "unsupported pixel format " + mat_type_name(frame) +
+                    ": expected 8-bit grey or BGR, 16-bit grey, or 32-bit float grey");
   }
   // Unit-range RGB image at the frame's size (CV_32FC3).
   if (grey) {
@@ -132,13 +133,14 @@ InputMapping Preprocessor::run(const cv::Mat& frame, Tensor& out) {
   int64_t content_w = in_w, content_h = in_h;
   if (in_h != frame.rows || in_w != frame.cols) {
     if (opt_.resize == ResizePolicy::kLetterbox) {
-      const double s = std::min(static_cast<double>(in_w) / frame.cols,
-                                static_cast<double>(in_h) / frame.rows);
+      const double s =
+          std::min(static_cast<double>(in_w) / frame.cols, static_cast<double>(in_h) / frame.rows);
       content_w = std::max<int64_t>(1, std::llround(frame.cols * s));
       content_h = std::max<int64_t>(1, std::llround(frame.rows * s));
     }
-    cv::resize(unit_rgb_, resized_, cv::Size(static_cast<int>(content_w), static_cast<int>(content_h)),
-               0, 0, cv::INTER_LINEAR);
+    cv::resize(unit_rgb_, resized_,
+               cv::Size(static_cast<int>(content_w), static_cast<int>(content_h)), 0, 0,
+               cv::INTER_LINEAR);
     src = &resized_;
     map.scale_x = static_cast<double>(frame.cols) / content_w;
     map.scale_y = static_cast<double>(frame.rows) / content_h;

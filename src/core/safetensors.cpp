@@ -61,8 +61,8 @@ T load_le(const uint8_t* p) {
 
 DType dtype_from_string(const std::string& name) {
   static const std::map<std::string, DType> kNames = {
-      {"F64", DType::kF64}, {"F32", DType::kF32}, {"F16", DType::kF16}, {"BF16", DType::kBF16},
-      {"I64", DType::kI64}, {"I32", DType::kI32}, {"I16", DType::kI16}, {"I8", DType::kI8},
+      {"F64", DType::kF64}, {"F32", DType::kF32},  {"F16", DType::kF16}, {"BF16", DType::kBF16},
+      {"I64", DType::kI64}, {"I32", DType::kI32},  {"I16", DType::kI16}, {"I8", DType::kI8},
       {"U8", DType::kU8},   {"BOOL", DType::kBool}};
   const auto it = kNames.find(name);
   if (it == kNames.end()) throw Error("", "unsupported dtype '" + name + "'");
@@ -71,26 +71,46 @@ DType dtype_from_string(const std::string& name) {
 
 const char* dtype_name(DType dtype) {
   switch (dtype) {
-    case DType::kF64: return "F64";
-    case DType::kF32: return "F32";
-    case DType::kF16: return "F16";
-    case DType::kBF16: return "BF16";
-    case DType::kI64: return "I64";
-    case DType::kI32: return "I32";
-    case DType::kI16: return "I16";
-    case DType::kI8: return "I8";
-    case DType::kU8: return "U8";
-    case DType::kBool: return "BOOL";
+    case DType::kF64:
+      return "F64";
+    case DType::kF32:
+      return "F32";
+    case DType::kF16:
+      return "F16";
+    case DType::kBF16:
+      return "BF16";
+    case DType::kI64:
+      return "I64";
+    case DType::kI32:
+      return "I32";
+    case DType::kI16:
+      return "I16";
+    case DType::kI8:
+      return "I8";
+    case DType::kU8:
+      return "U8";
+    case DType::kBool:
+      return "BOOL";
   }
   return "?";
 }
 
 std::size_t dtype_size(DType dtype) {
   switch (dtype) {
-    case DType::kF64: case DType::kI64: return 8;
-    case DType::kF32: case DType::kI32: return 4;
-    case DType::kF16: case DType::kBF16: case DType::kI16: return 2;
-    case DType::kI8: case DType::kU8: case DType::kBool: return 1;
+    case DType::kF64:
+    case DType::kI64:
+      return 8;
+    case DType::kF32:
+    case DType::kI32:
+      return 4;
+    case DType::kF16:
+    case DType::kBF16:
+    case DType::kI16:
+      return 2;
+    case DType::kI8:
+    case DType::kU8:
+    case DType::kBool:
+      return 1;
   }
   return 0;
 }
@@ -183,7 +203,8 @@ SafetensorsFile SafetensorsFile::parse(std::vector<uint8_t> bytes, const std::st
     // Element count with overflow checks: a lying header must not wrap around to a small size.
     uint64_t numel = 1;
     for (const auto& d : shape_json) {
-      if (!d.is_number_unsigned()) throw Error(where, "shape entries must be non-negative integers");
+      if (!d.is_number_unsigned())
+        throw Error(where, "shape entries must be non-negative integers");
       const uint64_t dim = d.get<uint64_t>();
       if (dim != 0 && numel > std::numeric_limits<uint64_t>::max() / 8 / dim) {
         throw Error(where, "shape is too large");
@@ -201,8 +222,8 @@ SafetensorsFile SafetensorsFile::parse(std::vector<uint8_t> bytes, const std::st
     }
     if (end - begin != expected) {
       throw Error(where, "holds " + std::to_string(end - begin) + " bytes but " +
-                             std::string(dtype_name(record.dtype)) + " " +
-                             record.shape_string() + " needs " + std::to_string(expected));
+                             std::string(dtype_name(record.dtype)) + " " + record.shape_string() +
+                             " needs " + std::to_string(expected));
     }
     record.data = data + begin;
     record.nbytes = static_cast<std::size_t>(expected);
@@ -265,20 +286,38 @@ std::vector<float> SafetensorsFile::to_float(const TensorRecord& t) const {
   const uint8_t* p = t.data;
   for (std::size_t i = 0; i < n; ++i, p += step) {
     switch (t.dtype) {
-      case DType::kF32: out[i] = load_le<float>(p); break;
-      case DType::kF64: out[i] = static_cast<float>(load_le<double>(p)); break;
-      case DType::kF16: out[i] = half_to_float(load_le<uint16_t>(p)); break;
+      case DType::kF32:
+        out[i] = load_le<float>(p);
+        break;
+      case DType::kF64:
+        out[i] = static_cast<float>(load_le<double>(p));
+        break;
+      case DType::kF16:
+        out[i] = half_to_float(load_le<uint16_t>(p));
+        break;
       case DType::kBF16: {
         const uint32_t bits = static_cast<uint32_t>(load_le<uint16_t>(p)) << 16;
         std::memcpy(&out[i], &bits, sizeof bits);
         break;
       }
-      case DType::kI64: out[i] = static_cast<float>(load_le<int64_t>(p)); break;
-      case DType::kI32: out[i] = static_cast<float>(load_le<int32_t>(p)); break;
-      case DType::kI16: out[i] = static_cast<float>(load_le<int16_t>(p)); break;
-      case DType::kI8: out[i] = static_cast<float>(load_le<int8_t>(p)); break;
-      case DType::kU8: out[i] = static_cast<float>(*p); break;
-      case DType::kBool: out[i] = *p ? 1.0f : 0.0f; break;
+      case DType::kI64:
+        out[i] = static_cast<float>(load_le<int64_t>(p));
+        break;
+      case DType::kI32:
+        out[i] = static_cast<float>(load_le<int32_t>(p));
+        break;
+      case DType::kI16:
+        out[i] = static_cast<float>(load_le<int16_t>(p));
+        break;
+      case DType::kI8:
+        out[i] = static_cast<float>(load_le<int8_t>(p));
+        break;
+      case DType::kU8:
+        out[i] = static_cast<float>(*p);
+        break;
+      case DType::kBool:
+        out[i] = *p ? 1.0f : 0.0f;
+        break;
     }
   }
   return out;

@@ -35,7 +35,8 @@ void fold_batchnorm(const Weights& bn, ConvWeights* conv) {
   const int64_t per_out = conv->weight.numel() / cout;
   for (int64_t o = 0; o < cout; ++o) {
     if (!(var[o] >= 0.0f)) {
-      throw Error(bn.key("running_var"), "negative or NaN variance at channel " + std::to_string(o));
+      throw Error(bn.key("running_var"),
+                  "negative or NaN variance at channel " + std::to_string(o));
     }
     const float s = gamma[o] / std::sqrt(var[o] + kBatchNormEps);
     float* w = conv->weight.data() + o * per_out;

@@ -98,12 +98,18 @@ int main(int argc, char** argv) {
     ArgCursor args(argc, argv);
     while (!args.done()) {
       const std::string a = args.take();
-      if (a == "--model") model = args.value(a);
-      else if (a == "--json") json_out = args.value(a);
-      else if (a == "--runs") runs = static_cast<int>(args.integer(a));
-      else if (a == "--warmup") warmup = static_cast<int>(args.integer(a));
-      else if (a == "--threads") thread_counts.push_back(static_cast<int>(args.integer(a)));
-      else if (a == "--no-peers") peers = false;
+      if (a == "--model")
+        model = args.value(a);
+      else if (a == "--json")
+        json_out = args.value(a);
+      else if (a == "--runs")
+        runs = static_cast<int>(args.integer(a));
+      else if (a == "--warmup")
+        warmup = static_cast<int>(args.integer(a));
+      else if (a == "--threads")
+        thread_counts.push_back(static_cast<int>(args.integer(a)));
+      else if (a == "--no-peers")
+        peers = false;
       else if (a == "--size") {
         const std::string v = args.value(a);
         int h = 0, w = 0;
@@ -136,13 +142,14 @@ int main(int argc, char** argv) {
                 std::string s;
                 std::getline(f, s);
                 return s;
-              }().c_str());
+              }()
+                  .c_str());
   std::printf("%-9s %3s | %7s %7s %7s %7s %7s %7s %7s | %8s %8s | %8s %8s | %6s %6s\n", "size",
               "thr", "pre", "fdd", "stem+g", "backbn", "enc", "dec", "post", "jfd3 med", "min",
               "ort med", "torch", "/ort", "/torch");
   try {
-    const cv::Mat sample = cv::imread(src + "/test/fixtures/IR_DRONE_025_f100.png",
-                                      cv::IMREAD_GRAYSCALE);
+    const cv::Mat sample =
+        cv::imread(src + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_GRAYSCALE);
     if (sample.empty()) throw jfd3::Error(src + "/test/fixtures", "bench sample frame missing");
     for (int threads : thread_counts) {
       jfd3::DetectorOptions opt;
@@ -158,19 +165,22 @@ int main(int argc, char** argv) {
           const auto t0 = std::chrono::steady_clock::now();
           det.detect(frame, r);
           const double ms =
-              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                  .count();
           if (i < warmup) continue;
           total.push_back(ms);
           const jfd3::StageTimes& t = r.times;
-          const double v[7] = {t.preprocess, t.fdd, t.stem_fsgm, t.backbone, t.encoder, t.decoder,
-                               t.postprocess};
+          const double v[7] = {t.preprocess, t.fdd,     t.stem_fsgm,  t.backbone,
+                               t.encoder,    t.decoder, t.postprocess};
           for (int k = 0; k < 7; ++k) st[k].push_back(v[k]);
         }
         const Stats e2e = stats(total);
-        nlohmann::json cfg = {{"size", {h, w}}, {"threads", threads},
-                              {"jfd3_median_ms", e2e.median}, {"jfd3_min_ms", e2e.min}};
-        const char* names[7] = {"preprocess", "fdd", "stem_fsgm", "backbone", "encoder", "decoder",
-                                "postprocess"};
+        nlohmann::json cfg = {{"size", {h, w}},
+                              {"threads", threads},
+                              {"jfd3_median_ms", e2e.median},
+                              {"jfd3_min_ms", e2e.min}};
+        const char* names[7] = {"preprocess", "fdd",     "stem_fsgm",  "backbone",
+                                "encoder",    "decoder", "postprocess"};
         double med[7];
         for (int k = 0; k < 7; ++k) {
           med[k] = stats(st[k]).median;
@@ -190,10 +200,12 @@ int main(int argc, char** argv) {
           const fs::path in = tmp / ("in_" + std::to_string(h) + "x" + std::to_string(w) + ".f32");
           std::ofstream(in, std::ios::binary)
               .write(reinterpret_cast<const char*>(x.data()), x.numel() * sizeof(float));
-          const fs::path onnx = tmp / ("model_" + std::to_string(h) + "x" + std::to_string(w) + ".onnx");
+          const fs::path onnx =
+              tmp / ("model_" + std::to_string(h) + "x" + std::to_string(w) + ".onnx");
           const std::string size = std::to_string(h) + "x" + std::to_string(w);
           const nlohmann::json t = run_json(
-              "cd " + shell_quote(src + "/training") + " && /usr/bin/python3 -m jfd3.bench_torch --model " +
+              "cd " + shell_quote(src + "/training") +
+              " && /usr/bin/python3 -m jfd3.bench_torch --model " +
               shell_quote(fs::absolute(model).string()) + " --size " + size + " --threads " +
               std::to_string(threads) + " --runs " + std::to_string(runs) + " --warmup " +
               std::to_string(warmup) + " --input " + shell_quote(in.string()) +
@@ -208,10 +220,10 @@ int main(int argc, char** argv) {
           }
           if (fs::exists(onnx)) {
             const nlohmann::json o = run_json(
-                "node " + shell_quote(src + "/scripts/ort_bench.js") + " " + shell_quote(onnx.string()) +
-                " " + std::to_string(h) + " " + std::to_string(w) + " " + std::to_string(threads) +
-                " " + std::to_string(runs) + " " + std::to_string(warmup) + " " +
-                shell_quote(in.string()));
+                "node " + shell_quote(src + "/scripts/ort_bench.js") + " " +
+                shell_quote(onnx.string()) + " " + std::to_string(h) + " " + std::to_string(w) +
+                " " + std::to_string(threads) + " " + std::to_string(runs) + " " +
+                std::to_string(warmup) + " " + shell_quote(in.string()));
             if (!o.is_null()) {
               ort = o["median_ms"].get<double>();
               cfg["ort_median_ms"] = ort;
@@ -222,10 +234,12 @@ int main(int argc, char** argv) {
           if (ort > 0) cfg["ratio_vs_ort"] = e2e.median / ort;
           if (torch > 0) cfg["ratio_vs_torch"] = e2e.median / torch;
         }
-        std::printf("%4dx%-4d %3d | %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f | %8.2f %8.2f | %8.2f %8.2f | %6.2f %6.2f\n",
-                    h, w, threads, med[0], med[1], med[2], med[3], med[4], med[5], med[6], e2e.median,
-                    e2e.min, ort, torch, ort > 0 ? e2e.median / ort : 0.0,
-                    torch > 0 ? e2e.median / torch : 0.0);
+        std::printf(
+            "%4dx%-4d %3d | %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f | %8.2f %8.2f | %8.2f %8.2f "
+            "| %6.2f %6.2f\n",
+            h, w, threads, med[0], med[1], med[2], med[3], med[4], med[5], med[6], e2e.median,
+            e2e.min, ort, torch, ort > 0 ? e2e.median / ort : 0.0,
+            torch > 0 ? e2e.median / torch : 0.0);
         std::fflush(stdout);
         report["configs"].push_back(cfg);
         if (h == 512 && w == 640 && threads == 2) {  // the headline configuration of the issues
@@ -247,7 +261,8 @@ int main(int argc, char** argv) {
               peak_rss_mb());
   if (report.contains("params")) {
     std::printf("params %.3f M (inference path)", report["params"].get<double>() / 1e6);
-    for (auto& [size, g] : report["gflops"].items()) std::printf(", %s %.2f GFLOPs", size.c_str(), g.get<double>());
+    for (auto& [size, g] : report["gflops"].items())
+      std::printf(", %s %.2f GFLOPs", size.c_str(), g.get<double>());
     std::printf("\n");
   }
   if (!json_out.empty()) jfd3::data::write_json_atomic(json_out, report, 1);

@@ -64,18 +64,30 @@ Options parse(int argc, char** argv) {
   ArgCursor args(argc, argv);
   while (!args.done()) {
     const std::string a = args.take();
-    if (a == "--model") o.model = args.value(a);
-    else if (a == "--threads") o.threads = static_cast<int>(args.integer(a));
-    else if (a == "--out") o.out = args.value(a);
-    else if (a == "--annotate") o.annotate = args.value(a);
-    else if (a == "--threshold") o.threshold = static_cast<float>(args.number(a));
-    else if (a == "--draw-threshold") o.draw_threshold = static_cast<float>(args.number(a));
-    else if (a == "--max-detections") o.max_detections = static_cast<int>(args.integer(a));
-    else if (a == "--video-step") o.video_step = static_cast<int>(args.integer(a));
-    else if (a == "--letterbox") o.pre.resize = jfd3::ResizePolicy::kLetterbox;
-    else if (a == "--quiet") o.quiet = true;
-    else if (a == "--coco") o.coco_gt = args.value(a);
-    else if (a == "--image-root") o.image_root = args.value(a);
+    if (a == "--model")
+      o.model = args.value(a);
+    else if (a == "--threads")
+      o.threads = static_cast<int>(args.integer(a));
+    else if (a == "--out")
+      o.out = args.value(a);
+    else if (a == "--annotate")
+      o.annotate = args.value(a);
+    else if (a == "--threshold")
+      o.threshold = static_cast<float>(args.number(a));
+    else if (a == "--draw-threshold")
+      o.draw_threshold = static_cast<float>(args.number(a));
+    else if (a == "--max-detections")
+      o.max_detections = static_cast<int>(args.integer(a));
+    else if (a == "--video-step")
+      o.video_step = static_cast<int>(args.integer(a));
+    else if (a == "--letterbox")
+      o.pre.resize = jfd3::ResizePolicy::kLetterbox;
+    else if (a == "--quiet")
+      o.quiet = true;
+    else if (a == "--coco")
+      o.coco_gt = args.value(a);
+    else if (a == "--image-root")
+      o.image_root = args.value(a);
     else if (a == "--size") {
       const std::string v = args.value(a);
       int h = 0, w = 0;
@@ -138,8 +150,10 @@ cv::Mat to_display(const cv::Mat& frame) {
   } else {
     cv::normalize(frame, grey8, 0, 255, cv::NORM_MINMAX, CV_8U);
   }
-  if (grey8.channels() == 1) cv::cvtColor(grey8, bgr, cv::COLOR_GRAY2BGR);
-  else bgr = grey8.clone();
+  if (grey8.channels() == 1)
+    cv::cvtColor(grey8, bgr, cv::COLOR_GRAY2BGR);
+  else
+    bgr = grey8.clone();
   return bgr;
 }
 
@@ -242,8 +256,8 @@ int run(const Options& o) {
     }
     ++frames;
     const jfd3::StageTimes& t = r.times;
-    const double v[8] = {t.preprocess, t.fdd, t.stem_fsgm, t.backbone, t.encoder, t.decoder,
-                         t.postprocess, t.total()};
+    const double v[8] = {t.preprocess, t.fdd,     t.stem_fsgm,   t.backbone,
+                         t.encoder,    t.decoder, t.postprocess, t.total()};
     for (int i = 0; i < 8; ++i) stage[i].push_back(v[i]);
     int shown = 0;
     for (const jfd3::Detection& d : r.detections) {
@@ -318,8 +332,8 @@ int run(const Options& o) {
   }
   jfd3::data::write_json_atomic(o.out, results, -1);
 
-  const char* names[8] = {"preprocess", "fdd", "stem+fsgm", "backbone", "encoder", "decoder",
-                          "postprocess", "total"};
+  const char* names[8] = {"preprocess", "fdd",     "stem+fsgm",   "backbone",
+                          "encoder",    "decoder", "postprocess", "total"};
   std::printf("summary: %lld frames, %lld detections written to %s, %lld unreadable\n",
               static_cast<long long>(frames), static_cast<long long>(kept), o.out.c_str(),
               static_cast<long long>(failures));

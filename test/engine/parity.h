@@ -27,14 +27,17 @@ inline std::string golden_path(const std::string& file) {
 
 // Loaded once per process and kept: the 640×512 file is ~40 MB.
 inline const SafetensorsFile& reference_weights() {
-  static const SafetensorsFile file = SafetensorsFile::load(golden_path("reference_model.safetensors"));
+  static const SafetensorsFile file =
+      SafetensorsFile::load(golden_path("reference_model.safetensors"));
   return file;
 }
 
 // "128x160" or "512x640".
 inline const SafetensorsFile& golden_file(const std::string& size) {
-  static const SafetensorsFile small = SafetensorsFile::load(golden_path("golden_128x160.safetensors"));
-  static const SafetensorsFile large = SafetensorsFile::load(golden_path("golden_512x640.safetensors"));
+  static const SafetensorsFile small =
+      SafetensorsFile::load(golden_path("golden_128x160.safetensors"));
+  static const SafetensorsFile large =
+      SafetensorsFile::load(golden_path("golden_512x640.safetensors"));
   return size == "128x160" ? small : large;
 }
 
@@ -56,7 +59,8 @@ inline ::testing::AssertionResult near_golden(const Tensor& expected, ConstTenso
            << "shape " << actual.shape().str() << ", expected " << expected.shape().str();
   }
   double scale = 0.0;
-  for (int64_t i = 0; i < expected.numel(); ++i) scale = std::max(scale, std::fabs(double(expected[i])));
+  for (int64_t i = 0; i < expected.numel(); ++i)
+    scale = std::max(scale, std::fabs(double(expected[i])));
   const double tol = rel_tol * std::max(scale, 1e-6);
   double worst = 0.0;
   int64_t worst_i = 0;

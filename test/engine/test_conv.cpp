@@ -36,18 +36,18 @@ Tensor random_tensor(Shape s, std::mt19937& rng) {
 
 TEST(Conv2d, MatchesReferenceOverSweptShapes) {
   const Case cases[] = {
-      {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},      // stem1-like, im2col
-      {16, 8, 2, 1, 1, 1, 12, 9, 0, 0, 1, 1, Act::kReLU},       // stem2a: pad right/bottom
-      {2, 2, 3, 1, 1, 1, 15, 14, 1, 1, 1, 1, Act::kNone},       // UNet tiny: direct
-      {8, 4, 3, 2, 1, 1, 16, 20, 1, 1, 1, 1, Act::kReLU},       // direct, stride 2
-      {14, 4, 1, 1, 1, 1, 9, 11, 0, 0, 0, 0, Act::kNone},       // AFF 1x1: direct
-      {33, 37, 1, 1, 1, 1, 7, 13, 0, 0, 0, 0, Act::kSiLU},      // 1x1 GEMM, odd channels
-      {21, 21, 3, 1, 1, 1, 10, 9, 1, 1, 1, 1, Act::kSiLU},      // 3x3 im2col
-      {32, 32, 3, 1, 1, 32, 11, 13, 1, 1, 1, 1, Act::kNone},    // depthwise
-      {16, 16, 3, 1, 3, 16, 12, 12, 3, 3, 3, 3, Act::kNone},    // depthwise dilated 3
-      {12, 12, 5, 2, 1, 12, 13, 17, 2, 2, 2, 2, Act::kReLU},    // depthwise 5x5 stride 2
-      {16, 16, 4, 4, 1, 16, 16, 20, 0, 0, 0, 0, Act::kNone},    // SCA convpool 4x4 s4
-      {12, 18, 3, 1, 2, 3, 14, 10, 2, 2, 2, 2, Act::kGELU},     // grouped + dilated
+      {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},    // stem1-like, im2col
+      {16, 8, 2, 1, 1, 1, 12, 9, 0, 0, 1, 1, Act::kReLU},     // stem2a: pad right/bottom
+      {2, 2, 3, 1, 1, 1, 15, 14, 1, 1, 1, 1, Act::kNone},     // UNet tiny: direct
+      {8, 4, 3, 2, 1, 1, 16, 20, 1, 1, 1, 1, Act::kReLU},     // direct, stride 2
+      {14, 4, 1, 1, 1, 1, 9, 11, 0, 0, 0, 0, Act::kNone},     // AFF 1x1: direct
+      {33, 37, 1, 1, 1, 1, 7, 13, 0, 0, 0, 0, Act::kSiLU},    // 1x1 GEMM, odd channels
+      {21, 21, 3, 1, 1, 1, 10, 9, 1, 1, 1, 1, Act::kSiLU},    // 3x3 im2col
+      {32, 32, 3, 1, 1, 32, 11, 13, 1, 1, 1, 1, Act::kNone},  // depthwise
+      {16, 16, 3, 1, 3, 16, 12, 12, 3, 3, 3, 3, Act::kNone},  // depthwise dilated 3
+      {12, 12, 5, 2, 1, 12, 13, 17, 2, 2, 2, 2, Act::kReLU},  // depthwise 5x5 stride 2
+      {16, 16, 4, 4, 1, 16, 16, 20, 0, 0, 0, 0, Act::kNone},  // SCA convpool 4x4 s4
+      {12, 18, 3, 1, 2, 3, 14, 10, 2, 2, 2, 2, Act::kGELU},   // grouped + dilated
   };
   std::mt19937 rng(7767517);
   for (const Case& c : cases) {

@@ -5,9 +5,9 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <map>
 #include <set>
-#include <fstream>
 #include <sstream>
 #include <string>
 
@@ -69,19 +69,20 @@ class DetectTool : public ::testing::Test {
 };
 
 TEST_F(DetectTool, CocoModeUsesTheGroundTruthsIdsAndCategories) {
-  const json gt = {
-      {"images", {{{"id", 11}, {"file_name", "a.png"}, {"width", 320}, {"height", 256}},
-                  {{"id", 42}, {"file_name", "b.png"}, {"width", 300}, {"height", 256}}}},
-      {"annotations", json::array()},
-      {"categories", {{{"id", 9}, {"name", "bird"}}, {{"id", 7}, {"name", "drone"}}}}};
+  const json gt = {{"images",
+                    {{{"id", 11}, {"file_name", "a.png"}, {"width", 320}, {"height", 256}},
+                     {{"id", 42}, {"file_name", "b.png"}, {"width", 300}, {"height", 256}}}},
+                   {"annotations", json::array()},
+                   {"categories", {{{"id", 9}, {"name", "bird"}}, {{"id", 7}, {"name", "drone"}}}}};
   std::ofstream(dir_ / "gt.json") << gt.dump();
   const ToolRun r = run("--quiet --coco " + (dir_ / "gt.json").string() + " --image-root " +
-                    (dir_ / "images").string() + " --out " + (dir_ / "dt.json").string());
+                        (dir_ / "images").string() + " --out " + (dir_ / "dt.json").string());
   ASSERT_EQ(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("summary: 2 frames"), std::string::npos) << r.output;
   const json dt = read_json(dir_ / "dt.json");
   ASSERT_TRUE(dt.is_array());
-  ASSERT_EQ(dt.size(), 200u);  // 100 per image (the default --max-detections), all kept (threshold 0)
+  ASSERT_EQ(dt.size(),
+            200u);  // 100 per image (the default --max-detections), all kept (threshold 0)
   std::map<int64_t, int> per_image;
   for (const json& d : dt) {
     ++per_image[d["image_id"].get<int64_t>()];
@@ -98,8 +99,8 @@ TEST_F(DetectTool, CocoModeUsesTheGroundTruthsIdsAndCategories) {
 
 TEST_F(DetectTool, ImagesFoldersAndVideos) {
   const ToolRun r = run("--threshold 0.2 --annotate " + (dir_ / "annotated").string() + " --out " +
-                    (dir_ / "dt.json").string() + " --video-step 100 " +
-                    (dir_ / "images").string() + " " + kFrame + " " + kClip);
+                        (dir_ / "dt.json").string() + " --video-step 100 " +
+                        (dir_ / "images").string() + " " + kFrame + " " + kClip);
   ASSERT_EQ(r.status, 0) << r.output;
   // 2 folder images + 1 image + frames 0, 100, 200, 300 of the 301-frame clip.
   EXPECT_NE(r.output.find("summary: 7 frames"), std::string::npos) << r.output;

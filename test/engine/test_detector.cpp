@@ -5,8 +5,8 @@
 
 #include <cstring>
 #include <fstream>
-#include <nlohmann/json.hpp>
 #include <functional>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -28,7 +28,8 @@ std::vector<uint8_t> read_bytes(const std::string& path) {
 }
 
 void write_bytes(const std::string& path, const std::vector<uint8_t>& bytes) {
-  std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+  std::ofstream(path, std::ios::binary)
+      .write(reinterpret_cast<const char*>(bytes.data()), bytes.size());
 }
 
 // The reference model with its JSON header edited by `edit` (tensor data unchanged).
@@ -118,8 +119,8 @@ TEST(Detector, MatchesTheReferenceDetectionsAsSets) {
 }
 
 TEST(Detector, BoxesAreInTheFramesPixels) {
-  const cv::Mat frame = cv::imread(std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png",
-                                   cv::IMREAD_UNCHANGED);
+  const cv::Mat frame = cv::imread(
+      std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_UNCHANGED);
   ASSERT_FALSE(frame.empty());
   DetectorOptions o;
   o.model_path = reference_model();
@@ -175,14 +176,12 @@ TEST(Detector, BadModelFilesAreRefusedWithTheReason) {
   write_bytes(truncated, bytes);
   EXPECT_NE(load_error(truncated).find("outside"), std::string::npos) << load_error(truncated);
 
-  const std::string wrong_arch = edited_model("arch.safetensors", [](nlohmann::json& h) {
-    h["__metadata__"]["arch"] = "yolo";
-  });
+  const std::string wrong_arch = edited_model(
+      "arch.safetensors", [](nlohmann::json& h) { h["__metadata__"]["arch"] = "yolo"; });
   EXPECT_NE(load_error(wrong_arch).find("unknown arch"), std::string::npos);
 
-  const std::string missing = edited_model("missing.safetensors", [](nlohmann::json& h) {
-    h.erase("backbone.guide.rpb2");
-  });
+  const std::string missing = edited_model(
+      "missing.safetensors", [](nlohmann::json& h) { h.erase("backbone.guide.rpb2"); });
   const std::string msg = load_error(missing);
   EXPECT_NE(msg.find("backbone.guide.rpb2"), std::string::npos) << msg;
   EXPECT_NE(msg.find("missing"), std::string::npos) << msg;
@@ -194,9 +193,8 @@ TEST(Detector, BadModelFilesAreRefusedWithTheReason) {
   EXPECT_NE(load_error(classes).find("decoder.dec_score_head.2.weight"), std::string::npos)
       << load_error(classes);
 
-  const std::string not_jfd3 = edited_model("format.safetensors", [](nlohmann::json& h) {
-    h["__metadata__"].erase("format");
-  });
+  const std::string not_jfd3 = edited_model(
+      "format.safetensors", [](nlohmann::json& h) { h["__metadata__"].erase("format"); });
   EXPECT_NE(load_error(not_jfd3).find("format"), std::string::npos);
 }
 

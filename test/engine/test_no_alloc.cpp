@@ -61,8 +61,8 @@ void free(void* p) { __libc_free(p); }
 namespace {
 
 TEST(NoAllocation, SteadyStateFrameLoop) {
-  const cv::Mat sample = cv::imread(std::string(JFD3_SOURCE_DIR) +
-                                    "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_GRAYSCALE);
+  const cv::Mat sample = cv::imread(
+      std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_GRAYSCALE);
   ASSERT_FALSE(sample.empty());
   jfd3::DetectorOptions o;
   o.model_path = jfd3::testing::golden_path("reference_model.safetensors");
@@ -77,8 +77,8 @@ TEST(NoAllocation, SteadyStateFrameLoop) {
     g_counting = true;
     for (int i = 0; i < 3; ++i) det.detect(frame, r);
     g_counting = false;
-    EXPECT_EQ(g_allocations.load(), 0) << "heap allocations in 3 steady-state frames of type "
-                                       << frame.type();
+    EXPECT_EQ(g_allocations.load(), 0)
+        << "heap allocations in 3 steady-state frames of type " << frame.type();
     EXPECT_FALSE(r.detections.empty());
   }
 }

@@ -30,15 +30,16 @@ TEST(Preprocess, BgrBecomesRgb) {
   Preprocessor pre;
   Tensor x;
   pre.run(frame, x);
-  EXPECT_FLOAT_EQ(x[0], 30 / 255.0f);             // R plane
-  EXPECT_FLOAT_EQ(x[32 * 32], 20 / 255.0f);       // G plane
-  EXPECT_FLOAT_EQ(x[2 * 32 * 32], 10 / 255.0f);   // B plane
+  EXPECT_FLOAT_EQ(x[0], 30 / 255.0f);            // R plane
+  EXPECT_FLOAT_EQ(x[32 * 32], 20 / 255.0f);      // G plane
+  EXPECT_FLOAT_EQ(x[2 * 32 * 32], 10 / 255.0f);  // B plane
 }
 
 TEST(Preprocess, Grey16IsPercentileStretched) {
   // 1000 pixels 1000..1999 in a 32x32 frame (24 more at 1999): 1 % -> ~1010, 99.9 % -> 1999.
   cv::Mat frame(32, 32, CV_16UC1);
-  for (int i = 0; i < 1024; ++i) frame.at<uint16_t>(i / 32, i % 32) = static_cast<uint16_t>(1000 + std::min(i, 999));
+  for (int i = 0; i < 1024; ++i)
+    frame.at<uint16_t>(i / 32, i % 32) = static_cast<uint16_t>(1000 + std::min(i, 999));
   PreprocessOptions o;
   o.stretch_low_percent = 1.0;
   o.stretch_high_percent = 99.9;
@@ -46,8 +47,8 @@ TEST(Preprocess, Grey16IsPercentileStretched) {
   Tensor x;
   pre.run(frame, x);
   // Nearest rank: k_lo = round(0.01 * 1023) = 10 -> value 1010; k_hi = round(0.999 * 1023) = 1022.
-  EXPECT_FLOAT_EQ(x[0], 0.0f);             // 1000 is below the low percentile: clipped
-  EXPECT_FLOAT_EQ(x[10], 0.0f);            // 1010 is black
+  EXPECT_FLOAT_EQ(x[0], 0.0f);   // 1000 is below the low percentile: clipped
+  EXPECT_FLOAT_EQ(x[10], 0.0f);  // 1010 is black
   EXPECT_NEAR(x[500], (1500 - 1010) / 989.0f, 1e-6f);
   EXPECT_FLOAT_EQ(x[1023], 1.0f);
 }

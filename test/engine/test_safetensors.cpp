@@ -36,11 +36,10 @@ std::vector<uint8_t> valid_file() {
   std::vector<uint8_t> data = floats_to_bytes({0, 1, 2, 3, 4, 5});
   const uint8_t f16[] = {0x00, 0x3c, 0x00, 0xc1};  // 1.0, -2.5 in IEEE half
   data.insert(data.end(), f16, f16 + 4);
-  return make_file(
-      R"({"__metadata__":{"format":"jfd3"},)"
-      R"("a":{"dtype":"F32","shape":[2,3],"data_offsets":[0,24]},)"
-      R"("b":{"dtype":"F16","shape":[2],"data_offsets":[24,28]}})",
-      data);
+  return make_file(R"({"__metadata__":{"format":"jfd3"},)"
+                   R"("a":{"dtype":"F32","shape":[2,3],"data_offsets":[0,24]},)"
+                   R"("b":{"dtype":"F16","shape":[2],"data_offsets":[24,28]}})",
+                   data);
 }
 
 std::string parse_error(std::vector<uint8_t> bytes) {

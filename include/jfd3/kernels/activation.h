@@ -12,11 +12,16 @@ inline float sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
 
 inline float activate(Act act, float x) {
   switch (act) {
-    case Act::kNone: return x;
-    case Act::kReLU: return x > 0.0f ? x : 0.0f;
-    case Act::kSiLU: return x * sigmoid(x);
-    case Act::kGELU: return 0.5f * x * (1.0f + std::erf(x * 0.70710678118654752f));  // exact erf form
-    case Act::kSigmoid: return sigmoid(x);
+    case Act::kNone:
+      return x;
+    case Act::kReLU:
+      return x > 0.0f ? x : 0.0f;
+    case Act::kSiLU:
+      return x * sigmoid(x);
+    case Act::kGELU:
+      return 0.5f * x * (1.0f + std::erf(x * 0.70710678118654752f));  // exact erf form
+    case Act::kSigmoid:
+      return sigmoid(x);
   }
   return x;
 }

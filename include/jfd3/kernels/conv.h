@@ -38,8 +38,8 @@ struct Conv2dParams {
 };
 
 // The reference loop. x [Cin, H, W], weight [Cout, Cin/g, kh, kw], bias [Cout], y preshaped.
-void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p,
-                const Epilogue& epi, TensorView y);
+void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p, const Epilogue& epi,
+                TensorView y);
 
 class Conv2d {
  public:

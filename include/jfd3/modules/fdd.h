@@ -23,7 +23,7 @@ class Fdd {
   Fdd(Fdd&&) noexcept;
   Fdd& operator=(Fdd&&) noexcept;
 
-  void load(const Weights& w);      // w.prefix() == "deblur."
+  void load(const Weights& w);         // w.prefix() == "deblur."
   void prepare(int64_t h, int64_t w);  // sizes every scratch map; forward() then allocates nothing
   void forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool,
                Trace* trace = nullptr) const;

@@ -40,7 +40,7 @@ class HgnetStages {
   HgnetStages(HgnetStages&&) noexcept;
   HgnetStages& operator=(HgnetStages&&) noexcept;
 
-  void load(const Weights& w);         // w.prefix() == "backbone."
+  void load(const Weights& w);           // w.prefix() == "backbone."
   void prepare(int64_t h4, int64_t w4);  // size of the stage-0 input (H/4, W/4)
   void forward(ConstTensorView x, Tensor& c4, Tensor& c5, ThreadPool& pool,
                Trace* trace = nullptr) const;

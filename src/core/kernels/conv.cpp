@@ -69,8 +69,8 @@ void apply_epilogue(const Epilogue& epi, float bias, float* y, int64_t n) {
 // EIGEN_STACK_ALLOCATION_LIMIT bytes and on the heap above it. Tiles that keep both within the
 // limit keep the frame loop free of heap allocations (the limit is raised for jfd3_core in
 // CMakeLists.txt so that the tiles stay large enough for Eigen to be efficient).
-void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_stride,
-                int64_t n, float* y, int64_t y_stride, const float* bias, const Epilogue& epi) {
+void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_stride, int64_t n,
+                float* y, int64_t y_stride, const float* bias, const Epilogue& epi) {
   constexpr int64_t kMaxPacked = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float);
   const int64_t tile = std::max<int64_t>(1, kMaxPacked / k);
   for (int64_t c0 = 0; c0 < n; c0 += tile) {
@@ -88,8 +88,8 @@ void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_
 
 }  // namespace
 
-void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p,
-                const Epilogue& epi, TensorView y) {
+void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p, const Epilogue& epi,
+                TensorView y) {
   const Geometry g = geometry(x.shape(), w, p);
   const int64_t cin_g = g.cin / p.groups, cout_g = g.cout / p.groups;
   for (int64_t o = 0; o < g.cout; ++o) {
@@ -117,8 +117,7 @@ void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p,
 Conv2d::Conv2d(ConvWeights weights, Conv2dParams params, Epilogue epilogue)
     : w_(std::move(weights)), p_(params), epi_(epilogue) {
   if (w_.weight.rank() != 4 || w_.bias.numel() != w_.weight.dim(0) || p_.groups < 1 ||
-      w_.weight.dim(0) % p_.groups != 0 || p_.stride_h < 1 || p_.stride_w < 1 ||
-      p_.dilation < 1) {
+      w_.weight.dim(0) % p_.groups != 0 || p_.stride_h < 1 || p_.stride_w < 1 || p_.dilation < 1) {
     throw Error("Conv2d", "inconsistent weights " + w_.weight.shape().str() + " / params");
   }
 }
@@ -142,7 +141,7 @@ void Conv2d::prepare(const Shape& in) {
   if (p_.groups == g.cin && p_.groups == g.cout) {
     algo_ = Algo::kDepthwise;
   } else if (g.kh * g.kw > 1 ? cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel
-                              : std::min(cin_g, g.cout / p_.groups) < kGemmMinChannels1x1) {
+                             : std::min(cin_g, g.cout / p_.groups) < kGemmMinChannels1x1) {
     algo_ = Algo::kDirect;
   } else if (g.kh == 1 && g.kw == 1 && p_.stride_h == 1 && p_.stride_w == 1 && p_.groups == 1 &&
              p_.pad_top == 0 && p_.pad_left == 0 && p_.pad_bottom == 0 && p_.pad_right == 0) {
@@ -173,60 +172,69 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
     case Algo::kDirect: {
       // One task per (output channel, output row): accumulate every tap into the row, then the
       // epilogue. Rows are independent, so any split over threads gives the same result.
-      pool.parallel_for(g.cout * g.ho, [&](int64_t begin, int64_t end) {
-        for (int64_t t = begin; t < end; ++t) {
-          const int64_t o = t / g.ho, i = t % g.ho, grp = o / cout_g;
-          float* out = y.data() + o * hw + i * g.wo;
-          std::fill(out, out + g.wo, 0.0f);
-          for (int64_t c = 0; c < cin_g; ++c) {
-            const float* xc = x.data() + (grp * cin_g + c) * g.h * g.w;
-            const float* wk = wt + (o * cin_g + c) * g.kh * g.kw;
-            for (int64_t a = 0; a < g.kh; ++a) {
-              for (int64_t b = 0; b < g.kw; ++b) {
-                accumulate_row(xc, g, p_, i, a, b, wk[a * g.kw + b], out);
+      pool.parallel_for(
+          g.cout * g.ho,
+          [&](int64_t begin, int64_t end) {
+            for (int64_t t = begin; t < end; ++t) {
+              const int64_t o = t / g.ho, i = t % g.ho, grp = o / cout_g;
+              float* out = y.data() + o * hw + i * g.wo;
+              std::fill(out, out + g.wo, 0.0f);
+              for (int64_t c = 0; c < cin_g; ++c) {
+                const float* xc = x.data() + (grp * cin_g + c) * g.h * g.w;
+                const float* wk = wt + (o * cin_g + c) * g.kh * g.kw;
+                for (int64_t a = 0; a < g.kh; ++a) {
+                  for (int64_t b = 0; b < g.kw; ++b) {
+                    accumulate_row(xc, g, p_, i, a, b, wk[a * g.kw + b], out);
+                  }
+                }
               }
+              apply_epilogue(epi_, bias[o], out, g.wo);
             }
-          }
-          apply_epilogue(epi_, bias[o], out, g.wo);
-        }
-      }, 4);
+          },
+          4);
       return;
     }
     case Algo::kGemm1x1: {
       // Y[Cout, HW] = W[Cout, Cin] · X[Cin, HW], split over column blocks.
-      pool.parallel_for(hw, [&](int64_t begin, int64_t end) {
-        gemm_tiled(wt, g.cout, g.cin, x.data() + begin, hw, end - begin, y.data() + begin, hw,
-                   bias, epi_);
-      }, 64);
+      pool.parallel_for(
+          hw,
+          [&](int64_t begin, int64_t end) {
+            gemm_tiled(wt, g.cout, g.cin, x.data() + begin, hw, end - begin, y.data() + begin, hw,
+                       bias, epi_);
+          },
+          64);
       return;
     }
     case Algo::kIm2colGemm: {
       const int64_t k = cin_g * g.kh * g.kw;
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
-        pool.parallel_for(hw, [&](int64_t begin, int64_t end) {
-          // im2col of this column block: row (c, a, b), column = output pixel q = i·wo + j,
-          // walked row by row so the inner loop has no division.
-          for (int64_t c = 0; c < cin_g; ++c) {
-            const float* xc = x.data() + (grp * cin_g + c) * g.h * g.w;
-            for (int64_t a = 0; a < g.kh; ++a) {
-              for (int64_t b = 0; b < g.kw; ++b) {
-                float* dst = col_.data() + ((c * g.kh + a) * g.kw + b) * hw;
-                for (int64_t q = begin; q < end;) {
-                  const int64_t i = q / g.wo, j0 = q % g.wo;
-                  const int64_t j1 = std::min(g.wo, j0 + (end - q));
-                  const int64_t r = i * p_.stride_h - p_.pad_top + a * p_.dilation;
-                  const bool row_in = r >= 0 && r < g.h;
-                  for (int64_t j = j0; j < j1; ++j, ++q) {
-                    const int64_t s = j * p_.stride_w - p_.pad_left + b * p_.dilation;
-                    dst[q] = (row_in && s >= 0 && s < g.w) ? xc[r * g.w + s] : 0.0f;
+        pool.parallel_for(
+            hw,
+            [&](int64_t begin, int64_t end) {
+              // im2col of this column block: row (c, a, b), column = output pixel q = i·wo + j,
+              // walked row by row so the inner loop has no division.
+              for (int64_t c = 0; c < cin_g; ++c) {
+                const float* xc = x.data() + (grp * cin_g + c) * g.h * g.w;
+                for (int64_t a = 0; a < g.kh; ++a) {
+                  for (int64_t b = 0; b < g.kw; ++b) {
+                    float* dst = col_.data() + ((c * g.kh + a) * g.kw + b) * hw;
+                    for (int64_t q = begin; q < end;) {
+                      const int64_t i = q / g.wo, j0 = q % g.wo;
+                      const int64_t j1 = std::min(g.wo, j0 + (end - q));
+                      const int64_t r = i * p_.stride_h - p_.pad_top + a * p_.dilation;
+                      const bool row_in = r >= 0 && r < g.h;
+                      for (int64_t j = j0; j < j1; ++j, ++q) {
+                        const int64_t s = j * p_.stride_w - p_.pad_left + b * p_.dilation;
+                        dst[q] = (row_in && s >= 0 && s < g.w) ? xc[r * g.w + s] : 0.0f;
+                      }
+                    }
                   }
                 }
               }
-            }
-          }
-          gemm_tiled(wt + grp * cout_g * k, cout_g, k, col_.data() + begin, hw, end - begin,
-                     y.data() + grp * cout_g * hw + begin, hw, bias + grp * cout_g, epi_);
-        }, 64);
+              gemm_tiled(wt + grp * cout_g * k, cout_g, k, col_.data() + begin, hw, end - begin,
+                         y.data() + grp * cout_g * hw + begin, hw, bias + grp * cout_g, epi_);
+            },
+            64);
       }
       return;
     }

@@ -111,7 +111,6 @@ inline float logit_eps(float x) {
   return std::log(std::max(x, kLogitEps) / std::max(1.0f - x, kLogitEps));
 }
 
-
 // Rows [r0, r0 + n) of a [rows, D] table.
 TensorView rows(Tensor& t, int64_t r0, int64_t n) {
   return TensorView(t.data() + r0 * t.dim(1), Shape{n, t.dim(1)});

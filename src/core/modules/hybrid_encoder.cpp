@@ -151,7 +151,6 @@ struct RepNCSPELAN4 {
   }
 };
 
-
 // [C, N] map planes -> [N, C] token rows, and back.
 void map_to_tokens(const float* map, int64_t c, int64_t n, float* tokens) {
   for (int64_t i = 0; i < c; ++i) {
