@@ -59,9 +59,15 @@ ModelInfo read_info(const SafetensorsFile& f) {
   if (!names.is_array() || static_cast<int64_t>(names.size()) != info.num_classes) {
     throw Error(f.origin(), "metadata class_names must list num_classes names");
   }
-  for (const auto& n : names) info.class_names.push_back(n.get<std::string>());
+  for (const auto& n : names) {
+    if (!n.is_string()) throw Error(f.origin(), "metadata class_names must be a list of strings");
+    info.class_names.push_back(n.get<std::string>());
+  }
   const nlohmann::json size = meta_json(f, "input_size");
   if (size.is_array() && size.size() == 2) {
+    if (!size[0].is_number_integer() || !size[1].is_number_integer()) {
+      throw Error(f.origin(), "metadata input_size must be [H, W] with integer H and W");
+    }
     info.input_h = size[0].get<int64_t>();
     info.input_w = size[1].get<int64_t>();
   }
@@ -75,6 +81,9 @@ ModelInfo read_info(const SafetensorsFile& f) {
   }
   if (meta.count("hpf")) {
     const nlohmann::json hpf = meta_json(f, "hpf");
+    if (!hpf.is_object() || (hpf.contains("mode") && !hpf["mode"].is_string())) {
+      throw Error(f.origin(), "metadata hpf must be a JSON object with a string \"mode\"");
+    }
     info.hpf_mode = hpf.value("mode", "hard");
     if (info.hpf_mode != "hard") {
       throw Error(f.origin(), "hpf mode '" + info.hpf_mode +

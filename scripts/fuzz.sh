@@ -1,0 +1,159 @@
+#!/usr/bin/env bash
+# Builds the libFuzzer targets of fuzz/ (clang, ASan + UBSan) and runs each for a while
+# (issue 8, fuzz/README.md, docs/reliability.md).
+#
+#   scripts/fuzz.sh [RESULTS_DIR] [--seconds S] [--long S] [--target NAME]... [--no-build]
+#
+#   (default)     every target for 8 s (about a minute in all): the CI run
+#   --seconds S   every target for S seconds
+#   --long S      the long run: S seconds per target, inputs up to 64 KiB (CI: 4 KiB for the
+#                 JSON/binary targets), and the grown corpus is kept for the next run
+#   --target T    only target T (repeatable), e.g. --target coco_gt
+#   --no-build    use the binaries already in build/fuzz
+#
+# Each target starts from its committed seeds (fuzz/corpus/<target>/) plus the corpus earlier
+# runs grew in build/fuzz/corpus/<target>/ (libFuzzer adds new inputs there, never to the
+# repository). A crash, sanitizer report, leak, timeout (> 10 s for one input) or out-of-memory
+# (> 2 GiB) stops that target; the input is saved as build/fuzz/artifacts/<target>/crash-* (or
+# leak-, timeout-, oom-), with the report in build/fuzz/logs/<target>.log. Reproduce with
+#   build/fuzz/fuzz_<target> build/fuzz/artifacts/<target>/crash-...
+# Results: RESULTS_DIR/jfd3_ros/fuzz.xml (default RESULTS_DIR: build/fuzz/test_results), one
+# JUnit testcase per target, failed if the target found anything. Prints executions per target.
+# Exit status: 0 only if every target ran clean.
+source "$(dirname "$0")/common.sh"
+
+results_root=""
+seconds=8
+long=0
+only=()
+build=1
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --seconds) seconds="$2"; shift 2 ;;
+    --long) seconds="$2"; long=1; shift 2 ;;
+    --target) only+=("$2"); shift 2 ;;
+    --no-build) build=0; shift ;;
+    -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+    -*) echo "fuzz.sh: unknown option $1" >&2; exit 2 ;;
+    *) results_root="$1"; shift ;;
+  esac
+done
+
+fuzz_src="$JFD3_ROOT/fuzz"
+fuzz_build="${JFD3_FUZZ_BUILD:-$JFD3_ROOT/build/fuzz}"
+[ -n "$results_root" ] || results_root="$fuzz_build/test_results"
+mkdir -p "$results_root/jfd3_ros"
+results_root="$(cd "$results_root" && pwd)"
+xml="$results_root/jfd3_ros/fuzz.xml"
+
+# Every fuzz/fuzz_<target>.cpp is a target.
+targets=()
+for src in "$fuzz_src"/fuzz_*.cpp; do
+  name="$(basename "$src" .cpp)"
+  targets+=("${name#fuzz_}")
+done
+if [ ${#only[@]} -gt 0 ]; then
+  for t in "${only[@]}"; do
+    [ -f "$fuzz_src/fuzz_$t.cpp" ] || { echo "fuzz.sh: no target $t" >&2; exit 2; }
+  done
+  targets=("${only[@]}")
+fi
+
+# JUnit: one testcase per target.
+xml_escape() { sed -e 's/&/\&amp;/g' -e 's/</\&lt;/g' -e 's/>/\&gt;/g' -e 's/"/\&quot;/g'; }
+declare -A verdict detail
+write_xml() {
+  local failures=0 t
+  for t in "${targets[@]}"; do [ "${verdict[$t]:-failed}" = passed ] || failures=$((failures + 1)); done
+  {
+    echo '<?xml version="1.0" encoding="UTF-8"?>'
+    echo "<testsuite name=\"fuzz\" tests=\"${#targets[@]}\" failures=\"$failures\" errors=\"0\">"
+    for t in "${targets[@]}"; do
+      local msg
+      msg="$(printf '%s' "${detail[$t]:-not run}" | xml_escape)"
+      if [ "${verdict[$t]:-failed}" = passed ]; then
+        echo "  <testcase classname=\"fuzz\" name=\"$t\" status=\"run\"><system-out>$msg</system-out></testcase>"
+      else
+        echo "  <testcase classname=\"fuzz\" name=\"$t\" status=\"run\"><failure message=\"$msg\">$msg</failure></testcase>"
+      fi
+    done
+    echo '</testsuite>'
+  } >"$xml"
+}
+
+if [ "$build" = 1 ]; then
+  jfd3_install_deps
+  log "building ${#targets[@]} fuzz targets in $fuzz_build (clang, -j$JFD3_JOBS)"
+  build_start=$SECONDS
+  mkdir -p "$fuzz_build"
+  if ! { cmake -S "$fuzz_src" -B "$fuzz_build" -DCMAKE_CXX_COMPILER=clang++ >"$fuzz_build/configure.log" 2>&1 &&
+         cmake --build "$fuzz_build" -j"$JFD3_JOBS" -- $(printf 'fuzz_%s ' "${targets[@]}"); }; then
+    for t in "${targets[@]}"; do verdict[$t]=failed; detail[$t]="fuzz target build failed"; done
+    write_xml
+    log "fuzz build failed (configure log: $fuzz_build/configure.log)"
+    exit 1
+  fi
+  log "fuzz build took $((SECONDS - build_start)) s"
+fi
+
+# Inputs: 4 KiB in the short run (libFuzzer's default), 64 KiB in the long one.
+max_len=4096
+[ "$long" = 1 ] && max_len=65536
+export ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:abort_on_error=1:symbolize=1:\
+allocator_may_return_null=1:detect_stack_use_after_return=1"
+export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1"
+export LSAN_OPTIONS="suppressions=$fuzz_src/lsan.supp:print_suppressions=0"
+export ASAN_SYMBOLIZER_PATH="${ASAN_SYMBOLIZER_PATH:-$(command -v llvm-symbolizer || true)}"
+[ -n "$ASAN_SYMBOLIZER_PATH" ] || unset ASAN_SYMBOLIZER_PATH
+
+dict_of() {
+  case "$1" in
+    safetensors|model_load) echo "$fuzz_src/safetensors.dict" ;;
+    coco_gt|coco_results|blur_labels) echo "$fuzz_src/json.dict" ;;
+  esac
+}
+
+failed=0
+total_execs=0
+printf '%-18s %8s %12s %10s %8s  %s\n' target seconds executions exec/s corpus verdict >&2
+for t in "${targets[@]}"; do
+  bin="$fuzz_build/fuzz_$t"
+  work="$fuzz_build/corpus/$t"
+  artifacts="$fuzz_build/artifacts/$t"
+  logf="$fuzz_build/logs/$t.log"
+  mkdir -p "$work" "$artifacts" "$(dirname "$logf")"
+  # Short runs start from the seeds and whatever earlier runs grew; they do not keep what they
+  # add (CI machines are fresh anyway), so a local CI run does not drift from a clean one.
+  [ "$long" = 1 ] || { rm -rf "$work"; mkdir -p "$work"; }
+  args=(-max_total_time="$seconds" -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=2048
+        -max_len="$max_len" -print_final_stats=1 -artifact_prefix="$artifacts/")
+  dict="$(dict_of "$t")"
+  [ -z "$dict" ] || args+=(-dict="$dict")
+  t0=$SECONDS
+  rc=0
+  # The wall limit is a backstop for a target that stops responding to -max_total_time.
+  timeout --kill-after=10 $((seconds + 120)) "$bin" "${args[@]}" "$work" "$fuzz_src/corpus/$t" \
+    >"$logf" 2>&1 || rc=$?
+  dt=$((SECONDS - t0))
+  execs="$(sed -n 's/^stat::number_of_executed_units: *//p' "$logf" | tail -1)"
+  rate="$(sed -n 's/^stat::average_exec_per_sec: *//p' "$logf" | tail -1)"
+  corpus="$(find "$work" -type f | wc -l)"
+  if [ "$rc" -eq 0 ] && ! grep -q -E '^==[0-9]+==ERROR|runtime error:|^SUMMARY: ' "$logf"; then
+    verdict[$t]=passed
+    detail[$t]="${execs:-?} executions in ${dt} s (${rate:-?}/s), corpus $corpus"
+    v=ok
+  else
+    failed=$((failed + 1))
+    verdict[$t]=failed
+    what="$(grep -m 1 -E 'ERROR: (AddressSanitizer|LeakSanitizer|libFuzzer)|runtime error:|FUZZ_CHECK failed|terminate called' "$logf" || true)"
+    artifact="$(ls -t "$artifacts" 2>/dev/null | head -1)"
+    detail[$t]="exit $rc after ${execs:-?} executions: ${what:-see log}; input: $artifacts/${artifact:-?}; log: $logf"
+    v="FAILED: ${what:-exit $rc} (input $artifacts/${artifact:-?})"
+  fi
+  total_execs=$((total_execs + ${execs:-0}))
+  printf '%-18s %8d %12s %10s %8d  %s\n' "$t" "$dt" "${execs:-?}" "${rate:-?}" "$corpus" "$v" >&2
+done
+write_xml
+log "fuzzing: ${#targets[@]} targets, $total_execs executions, $failed failed; results in $xml"
+echo "$(( ${#targets[@]} - failed )) passed, $failed failed"
+[ "$failed" -eq 0 ]
