@@ -13,8 +13,8 @@
 #include <string>
 #include <vector>
 
-#include <opencv2/core.hpp>
 #include <sensor_msgs/Image.h>
+#include <opencv2/core.hpp>
 
 #include "fuzz_common.h"
 #include "jfd3/error.h"
@@ -25,9 +25,9 @@
 namespace {
 
 std::string make_encoding(FuzzedDataProvider& in) {
-  static const char* const kKnown[] = {"mono8", "mono16", "16UC1", "bgr8",   "rgb8",  "bgra8",
-                                       "rgba8", "32FC1",  "8UC1",  "16SC1",  "bayer_rggb8",
-                                       "yuv422", "MONO8", "mono8 ", "",      "8UC3"};
+  static const char* const kKnown[] = {"mono8", "mono16", "16UC1", "bgr8",  "rgb8",        "bgra8",
+                                       "rgba8", "32FC1",  "8UC1",  "16SC1", "bayer_rggb8", "yuv422",
+                                       "MONO8", "mono8 ", "",      "8UC3"};
   const int pick = in.ConsumeIntegralInRange<int>(0, 19);
   if (pick < 16) return kKnown[pick];
   return in.ConsumeRandomLengthString(24);
@@ -74,7 +74,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   cv::Mat scratch, roi;
   try {
     const cv::Mat full = jfd3_ros::image_to_mat(msg, limits, scratch);
-    FUZZ_CHECK(full.rows == static_cast<int>(msg.height) && full.cols == static_cast<int>(msg.width));
+    FUZZ_CHECK(full.rows == static_cast<int>(msg.height) &&
+               full.cols == static_cast<int>(msg.width));
     FUZZ_CHECK(full.type() == CV_8UC1 || full.type() == CV_16UC1 || full.type() == CV_8UC3);
     roi = jfd3_ros::crop_telemetry(full, limits);
     FUZZ_CHECK(roi.rows == full.rows - limits.crop_top_rows - limits.crop_bottom_rows);

@@ -21,7 +21,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size > 0 && data[0] == '{') {
     const uint8_t* nul = static_cast<const uint8_t*>(std::memchr(data, 0, size));
     const size_t header_len = nul ? static_cast<size_t>(nul - data) : size;
-    for (int i = 0; i < 8; ++i) file.push_back(static_cast<uint8_t>(uint64_t{header_len} >> (8 * i)));
+    for (int i = 0; i < 8; ++i)
+      file.push_back(static_cast<uint8_t>(uint64_t{header_len} >> (8 * i)));
     file.insert(file.end(), data, data + header_len);
     if (nul) file.insert(file.end(), nul + 1, data + size);
   } else {
