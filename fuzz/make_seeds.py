@@ -129,10 +129,15 @@ def seeds_coco():
     write("coco_gt", "string_ids.json", json.dumps(
         {"images": [{"id": "1"}], "categories": [{"id": 1.0, "name": "d"}], "annotations": []}))
     write("coco_gt", "not_an_object.json", "[1, 2, 3]")
+    # A number beyond double's range: nlohmann's out_of_range.406 escaped read_json_file instead
+    # of a jfd3::Error naming the file (the same for the three JSON targets).
+    write("coco_gt", "regression-number_overflow.json", gt_text.replace('"area": 400', '"area": 1e400'))
     for name in ("dt.json", "dt_nan.json", "dt_unknown_image.json", "malformed.json"):
         with open(os.path.join(fixtures, name)) as f:
             write("coco_results", name, f.read())
     write("coco_results", "empty.json", "[]")
+    write("coco_results", "regression-number_overflow.json",
+          '[{"image_id": 1, "category_id": 1, "bbox": [1e400, 10, 20, 20], "score": 0.9}]')
     write("coco_results", "object_with_annotations.json", json.dumps({"annotations": [
         {"image_id": 4, "category_id": 1, "bbox": [10, 10, 30, 30], "score": 0.5},
         {"image_id": 4, "category_id": 2, "bbox": [121, 20, 60, 50], "score": 0.7},
@@ -163,6 +168,7 @@ def seeds_blur_labels():
     bad["videos"][1]["frames"][0][0][4] = 7
     write(t, "category_out_of_range.json", json.dumps(bad))
     write(t, "nan_box.json", json.dumps(labels).replace("25.06", "NaN"))
+    write(t, "regression-number_overflow.json", json.dumps(labels).replace("25.06", "-2e308"))
     missing = json.loads(json.dumps(labels))
     missing["videos"][0]["file"] = "videos/missing.mp4"
     write(t, "missing_video.json", json.dumps(missing))

@@ -44,8 +44,9 @@ cv::Mat image_to_mat(const sensor_msgs::Image& msg, const FrameLimits& limits, c
   if (type < 0)
     throw FrameError("unsupported encoding '" + msg.encoding +
                      "' (expected mono8, mono16, 16UC1, bgr8 or rgb8)");
-  const int64_t pixels = static_cast<int64_t>(msg.width) * msg.height;
-  if (pixels > limits.max_pixels)
+  // In 64 unsigned bits: two 32-bit sizes multiply without overflow.
+  const uint64_t pixels = static_cast<uint64_t>(msg.width) * msg.height;
+  if (limits.max_pixels < 0 || pixels > static_cast<uint64_t>(limits.max_pixels))
     throw FrameError("image " + size_text(msg.width, msg.height) + " has " +
                      std::to_string(pixels) +
                      " pixels, more than ~max_pixels = " + std::to_string(limits.max_pixels));

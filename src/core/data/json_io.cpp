@@ -72,8 +72,10 @@ nlohmann::json read_json_file(const std::string& path) {
   if (in.bad()) throw Error(path, "read failed: " + errno_text());
   try {
     return nlohmann::json::parse(quote_non_finite_tokens(buffer.str()));
-  } catch (const nlohmann::json::parse_error& e) {
-    // e.what() is "[json.exception.parse_error.101] parse error at line 3, column 5: ..."
+  } catch (const nlohmann::json::exception& e) {
+    // e.what() is "[json.exception.parse_error.101] parse error at line 3, column 5: ...", or
+    // "[json.exception.out_of_range.406] number overflow parsing '1e400'" for a number beyond
+    // double's range.
     std::string what = e.what();
     const size_t bracket = what.find("] ");
     if (bracket != std::string::npos) what = what.substr(bracket + 2);
