@@ -132,12 +132,19 @@ def seeds_coco():
     # A number beyond double's range: nlohmann's out_of_range.406 escaped read_json_file instead
     # of a jfd3::Error naming the file (the same for the three JSON targets).
     write("coco_gt", "regression-number_overflow.json", gt_text.replace('"area": 400', '"area": 1e400'))
+    # Deep nesting: copying (CocoImage::record, "info") or printing (record labels) a value
+    # recursed once per level and overflowed the stack (jfd3_eval: SIGSEGV at ~1M levels, under
+    # ASan at 30k). read_json_file now refuses more than 256 levels.
+    write("coco_gt", "regression-deep_nesting.json",
+          '{"info": ' + "[" * 40000 + "]" * 40000 + ', "images": [], "categories": []}')
     for name in ("dt.json", "dt_nan.json", "dt_unknown_image.json", "malformed.json"):
         with open(os.path.join(fixtures, name)) as f:
             write("coco_results", name, f.read())
     write("coco_results", "empty.json", "[]")
     write("coco_results", "regression-number_overflow.json",
           '[{"image_id": 1, "category_id": 1, "bbox": [1e400, 10, 20, 20], "score": 0.9}]')
+    write("coco_results", "regression-deep_nesting.json",
+          '[{"image_id": ' + "[" * 40000 + "]" * 40000 + "}]")
     write("coco_results", "object_with_annotations.json", json.dumps({"annotations": [
         {"image_id": 4, "category_id": 1, "bbox": [10, 10, 30, 30], "score": 0.5},
         {"image_id": 4, "category_id": 2, "bbox": [121, 20, 60, 50], "score": 0.7},
@@ -169,6 +176,8 @@ def seeds_blur_labels():
     write(t, "category_out_of_range.json", json.dumps(bad))
     write(t, "nan_box.json", json.dumps(labels).replace("25.06", "NaN"))
     write(t, "regression-number_overflow.json", json.dumps(labels).replace("25.06", "-2e308"))
+    write(t, "regression-deep_nesting.json",
+          json.dumps(labels).replace('"drone_type": "F450"', '"drone_type": ' + "[" * 40000 + "]" * 40000))
     missing = json.loads(json.dumps(labels))
     missing["videos"][0]["file"] = "videos/missing.mp4"
     write(t, "missing_video.json", json.dumps(missing))

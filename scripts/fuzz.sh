@@ -131,9 +131,17 @@ for t in "${targets[@]}"; do
   [ -z "$dict" ] || args+=(-dict="$dict")
   t0=$SECONDS
   rc=0
+  # First the regression seeds, each run once whole: the fuzzing run below reads its corpus
+  # cut to -max_len bytes, which can hide a regression that needs a long input.
+  regressions=("$fuzz_src/corpus/$t"/regression-*)
+  if [ -e "${regressions[0]}" ]; then
+    "$bin" -timeout=30 -rss_limit_mb=2048 -artifact_prefix="$artifacts/" "${regressions[@]}" \
+      >"$logf" 2>&1 || rc=$?
+  fi
   # The wall limit is a backstop for a target that stops responding to -max_total_time.
-  timeout --kill-after=10 $((seconds + 120)) "$bin" "${args[@]}" "$work" "$fuzz_src/corpus/$t" \
-    >"$logf" 2>&1 || rc=$?
+  [ "$rc" -ne 0 ] ||
+    timeout --kill-after=10 $((seconds + 120)) "$bin" "${args[@]}" "$work" "$fuzz_src/corpus/$t" \
+      >"$logf" 2>&1 || rc=$?
   dt=$((SECONDS - t0))
   execs="$(sed -n 's/^stat::number_of_executed_units: *//p' "$logf" | tail -1)"
   rate="$(sed -n 's/^stat::average_exec_per_sec: *//p' "$logf" | tail -1)"

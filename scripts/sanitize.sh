@@ -6,8 +6,9 @@
 #
 # Builds a separate catkin workspace, build/ws_asan (JFD3_ASAN_WS overrides it), with g++ and
 #   -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined
-# in RelWithDebInfo (-O2 -g), building only the gtest binaries it runs and what they depend on
-# (jfd3_core, jfd3_data, the jfd3_blur/jfd3_eval tools, the golden tensors), never the nodelet,
+# in RelWithDebInfo (at -O1 -g1), building with ninja only the gtest binaries it runs and what
+# they depend on (jfd3_core, jfd3_data, the jfd3_blur/jfd3_eval/jfd3_detect tools, the golden
+# tensors: built here, see docs/reliability.md), never the nodelet,
 # the messages or the ROS tests. Each test binary runs with sanitizer options that turn any
 # report (memory error, leak, undefined behaviour) into a failure, under a time limit.
 #
@@ -46,8 +47,18 @@ jfd3_install_deps
 sanitize_flags="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined"
 log "sanitizer build in $JFD3_WS (${#tests[@]} test binaries, -j$JFD3_JOBS)"
 build_start=$SECONDS
-# catkin_make passes the -D options to CMake and the target names to make.
-jfd3_build -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+# Ninja, not make: with make, catkin_make's top-level Makefile is .NOTPARALLEL and builds the
+# named targets one after another (one core idle while each test compiles and links); ninja
+# builds them as one graph. A workspace configured for make is reconfigured.
+if [ -f "$JFD3_WS/build/CMakeCache.txt" ] && [ ! -f "$JFD3_WS/build/build.ninja" ]; then
+  rm -rf "$JFD3_WS/build" "$JFD3_WS/devel"
+fi
+# RelWithDebInfo with -O1 -g1 instead of its -O2 -g: sanitized code compiles twice as slowly
+# as plain code, and these two levels take a third off the build (docs/reliability.md); reports
+# still name file and line. catkin_make passes the -D options to CMake and the targets to ninja.
+jfd3_build --use-ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" \
+  -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" \
   -DCMAKE_CXX_FLAGS="$sanitize_flags" \
   -DCMAKE_C_FLAGS="$sanitize_flags" \
   -DCMAKE_EXE_LINKER_FLAGS="-fsanitize=address,undefined" \

@@ -19,7 +19,8 @@
 // Heap allocations counted in a window, to check that a prepared forward() allocates nothing.
 // glibc only: malloc/calloc/realloc are interposed and forwarded to glibc's own entry points, so
 // Eigen's internal buffers (which bypass operator new) are counted too.
-#if defined(__GLIBC__)
+// Not under AddressSanitizer, whose allocator the glibc one must not be mixed with.
+#if defined(__GLIBC__) && !defined(__SANITIZE_ADDRESS__)
 extern "C" void* __libc_malloc(size_t);
 extern "C" void* __libc_calloc(size_t, size_t);
 extern "C" void* __libc_realloc(void*, size_t);

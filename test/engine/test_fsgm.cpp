@@ -35,6 +35,8 @@ inline void count() {
   if (g_counting.load(std::memory_order_relaxed)) allocation_seen();
 }
 }  // namespace
+// Not under AddressSanitizer, whose allocator the glibc one must not be mixed with.
+#if !defined(__SANITIZE_ADDRESS__)
 extern "C" {
 void* malloc(size_t n) {
   count();
@@ -58,6 +60,7 @@ int posix_memalign(void** p, size_t a, size_t n) {
   return *p == nullptr ? 12 /* ENOMEM */ : 0;
 }
 }
+#endif
 
 namespace {
 
@@ -115,6 +118,9 @@ TEST_P(FsgmParity, MatchesGolden) {
 INSTANTIATE_TEST_SUITE_P(Sizes, FsgmParity, ::testing::Values("128x160", "512x640"));
 
 TEST(Fsgm, PreparedForwardDoesNotAllocate) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "AddressSanitizer replaces the allocator: allocations are not counted";
+#endif
   const Weights weights(reference_weights(), "backbone.");
   Fsgm fsgm;
   fsgm.load(weights);

@@ -29,6 +29,8 @@ inline void count() {
 }
 }  // namespace
 
+// Not under AddressSanitizer, whose allocator the glibc one must not be mixed with.
+#if !defined(__SANITIZE_ADDRESS__)
 extern "C" {
 void* malloc(size_t n) {
   count();
@@ -57,10 +59,14 @@ int posix_memalign(void** out, size_t a, size_t n) {
 }
 void free(void* p) { __libc_free(p); }
 }
+#endif
 
 namespace {
 
 TEST(NoAllocation, SteadyStateFrameLoop) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "AddressSanitizer replaces the allocator: allocations are not counted";
+#endif
   const cv::Mat sample = cv::imread(
       std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_GRAYSCALE);
   ASSERT_FALSE(sample.empty());

@@ -60,6 +60,37 @@ std::string quote_non_finite_tokens(const std::string& text) {
   return out;
 }
 
+// Nesting beyond this is refused before parsing: the parser itself copes, but copying or
+// printing a value recurses once per level, and a file of a few MB of '[' overflows the stack.
+// COCO and label files nest 4 or 5 levels deep.
+constexpr int kMaxNesting = 256;
+
+void check_nesting(const std::string& text, const std::string& path) {
+  int depth = 0;
+  size_t line = 1;
+  bool in_string = false;
+  for (size_t i = 0; i < text.size(); ++i) {
+    const char c = text[i];
+    if (c == '\n') ++line;
+    if (in_string) {
+      if (c == '\\') {
+        ++i;
+      } else if (c == '"') {
+        in_string = false;
+      }
+    } else if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > kMaxNesting) {
+        throw Error(path, "malformed JSON: nested deeper than " + std::to_string(kMaxNesting) +
+                              " levels at line " + std::to_string(line));
+      }
+    } else if (c == ']' || c == '}') {
+      --depth;
+    }
+  }
+}
+
 std::string errno_text() { return std::strerror(errno); }
 
 }  // namespace
@@ -70,8 +101,10 @@ nlohmann::json read_json_file(const std::string& path) {
   std::stringstream buffer;
   buffer << in.rdbuf();
   if (in.bad()) throw Error(path, "read failed: " + errno_text());
+  const std::string text = buffer.str();
+  check_nesting(text, path);
   try {
-    return nlohmann::json::parse(quote_non_finite_tokens(buffer.str()));
+    return nlohmann::json::parse(quote_non_finite_tokens(text));
   } catch (const nlohmann::json::exception& e) {
     // e.what() is "[json.exception.parse_error.101] parse error at line 3, column 5: ...", or
     // "[json.exception.out_of_range.406] number overflow parsing '1e400'" for a number beyond
