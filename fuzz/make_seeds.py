@@ -135,6 +135,10 @@ def seeds_coco():
     # Deep nesting: copying (CocoImage::record, "info") or printing (record labels) a value
     # recursed once per level and overflowed the stack (jfd3_eval: SIGSEGV at ~1M levels, under
     # ASan at 30k). read_json_file now refuses more than 256 levels.
+    # An image width beyond int: static_cast<int> wrapped 4294967301 to 5, silently.
+    write("coco_gt", "regression-width_wraps.json", json.dumps(
+        {"images": [{"id": 1, "file_name": "a.png", "width": 4294967301, "height": 2}],
+         "categories": [{"id": 1, "name": "drone"}]}))
     write("coco_gt", "regression-deep_nesting.json",
           '{"info": ' + "[" * 40000 + "]" * 40000 + ', "images": [], "categories": []}')
     for name in ("dt.json", "dt_nan.json", "dt_unknown_image.json", "malformed.json"):

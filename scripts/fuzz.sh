@@ -129,6 +129,7 @@ for t in "${targets[@]}"; do
         -max_len="$max_len" -print_final_stats=1 -artifact_prefix="$artifacts/")
   dict="$(dict_of "$t")"
   [ -z "$dict" ] || args+=(-dict="$dict")
+  touch "$logf.start"
   t0=$SECONDS
   rc=0
   # First the regression seeds, each run once whole: the fuzzing run below reads its corpus
@@ -154,9 +155,11 @@ for t in "${targets[@]}"; do
     failed=$((failed + 1))
     verdict[$t]=failed
     what="$(grep -m 1 -E 'ERROR: (AddressSanitizer|LeakSanitizer|libFuzzer)|runtime error:|FUZZ_CHECK failed|terminate called' "$logf" || true)"
-    artifact="$(ls -t "$artifacts" 2>/dev/null | head -1)"
-    detail[$t]="exit $rc after ${execs:-?} executions: ${what:-see log}; input: $artifacts/${artifact:-?}; log: $logf"
-    v="FAILED: ${what:-exit $rc} (input $artifacts/${artifact:-?})"
+    # The input: libFuzzer's artifact, or the regression seed that was running.
+    input="$(find "$artifacts" -type f -newer "$logf.start" 2>/dev/null | head -1)"
+    [ -n "$input" ] || input="$(sed -n 's/^Running: //p' "$logf" | tail -1)"
+    detail[$t]="exit $rc after ${execs:-?} executions: ${what:-see log}; input: ${input:-?}; log: $logf"
+    v="FAILED: ${what:-exit $rc} (input ${input:-?})"
   fi
   total_execs=$((total_execs + ${execs:-0}))
   printf '%-18s %8d %12s %10s %8d  %s\n' "$t" "$dt" "${execs:-?}" "${rate:-?}" "$corpus" "$v" >&2

@@ -1,6 +1,7 @@
 #include "jfd3/data/coco.h"
 
 #include <cmath>
+#include <limits>
 #include <set>
 
 #include "jfd3/data/json_io.h"
@@ -44,6 +45,17 @@ void read_bbox(const json& record, CocoAnnotation& a) {
   a.h = json_number(bbox[3], "bbox height");
   if (a.w < 0) throw Error("", "bbox width is negative (" + bbox[2].dump() + ")");
   if (a.h < 0) throw Error("", "bbox height is negative (" + bbox[3].dump() + ")");
+}
+
+// An image's width or height: an integer from 0 to INT_MAX (a larger one must not wrap to a
+// small int).
+int image_dimension(const json& value, const char* what) {
+  const int64_t v = json_integer(value, what);
+  if (v < 0) throw Error("", "width/height is negative");
+  if (v > std::numeric_limits<int>::max()) {
+    throw Error("", std::string(what) + " " + std::to_string(v) + " is too large");
+  }
+  return static_cast<int>(v);
 }
 
 const json& array_member(const json& doc, const char* key, const std::string& where,
@@ -108,8 +120,8 @@ CocoDataset parse_coco_gt(const json& doc, const std::string& where) {
         if (!r["file_name"].is_string()) throw Error("", "file_name is not a string");
         im.file_name = r["file_name"].get<std::string>();
       }
-      if (r.contains("width")) im.width = static_cast<int>(json_integer(r["width"], "width"));
-      if (r.contains("height")) im.height = static_cast<int>(json_integer(r["height"], "height"));
+      if (r.contains("width")) im.width = image_dimension(r["width"], "width");
+      if (r.contains("height")) im.height = image_dimension(r["height"], "height");
       if (im.width < 0 || im.height < 0) throw Error("", "width/height is negative");
       im.record = r;
       d.images.push_back(std::move(im));
