@@ -51,6 +51,17 @@ inline Tensor golden(const std::string& size, const std::string& name) {
   return Tensor(Shape(shape), f.to_float(*t));
 }
 
+// max |diff| / max |expected|: the figure the parity tests report (their assertions use
+// near_golden below).
+inline double relative_error(const Tensor& expected, ConstTensorView actual) {
+  double scale = 0.0, worst = 0.0;
+  for (int64_t i = 0; i < expected.numel(); ++i) {
+    scale = std::max(scale, std::fabs(double(expected[i])));
+    worst = std::max(worst, std::fabs(double(actual[i]) - double(expected[i])));
+  }
+  return worst / std::max(scale, 1e-30);
+}
+
 // Every element within rel_tol · max|expected| (the tensor's scale) of the golden value.
 inline ::testing::AssertionResult near_golden(const Tensor& expected, ConstTensorView actual,
                                               double rel_tol = 1e-4) {

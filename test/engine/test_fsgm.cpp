@@ -72,14 +72,7 @@ using jfd3::testing::reference_weights;
 const char* const kTraced[] = {"fsgm.hf",   "fsgm.key_map", "fsgm.q",        "fsgm.k",
                                "fsgm.attn", "fsgm.lepe",    "backbone.fsgm", "backbone.guide_out"};
 
-double relative_error(const Tensor& expected, const Tensor& actual) {
-  double scale = 0.0, worst = 0.0;
-  for (int64_t i = 0; i < expected.numel(); ++i) {
-    scale = std::max(scale, std::fabs(double(expected[i])));
-    worst = std::max(worst, std::fabs(double(actual[i]) - double(expected[i])));
-  }
-  return worst / std::max(scale, 1e-30);
-}
+using jfd3::testing::relative_error;
 
 class FsgmParity : public ::testing::TestWithParam<std::string> {};
 

@@ -41,14 +41,7 @@ using jfd3::testing::golden;
 using jfd3::testing::near_golden;
 using jfd3::testing::reference_weights;
 
-double relative_error(const Tensor& expected, ConstTensorView actual) {
-  double scale = 0.0, worst = 0.0;
-  for (int64_t i = 0; i < expected.numel(); ++i) {
-    scale = std::max(scale, std::fabs(double(expected[i])));
-    worst = std::max(worst, std::fabs(double(actual[i]) - double(expected[i])));
-  }
-  return worst / std::max(scale, 1e-12);
-}
+using jfd3::testing::relative_error;
 
 void report(const std::string& size, const std::string& name, int threads, const Tensor& expected,
             ConstTensorView actual) {
