@@ -3,7 +3,7 @@
 # the project's sources directly, with coverage instrumentation, AddressSanitizer and
 # UndefinedBehaviorSanitizer. scripts/fuzz.sh configures, builds and runs it:
 #
-#   cmake -S fuzz -B build/fuzz -DCMAKE_CXX_COMPILER=clang++ && cmake --build build/fuzz -j2
+#   cmake -S fuzz -B build/fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++ && cmake --build build/fuzz -j2
 #
 # One fuzz_<target>.cpp per target; seeds in corpus/<target>/, an optional <target>.dict.
 cmake_minimum_required(VERSION 3.13)

@@ -6,16 +6,18 @@
 #
 #   (default)     every target for 8 s (about a minute in all): the CI run
 #   --seconds S   every target for S seconds
-#   --long S      the long run: S seconds per target, inputs up to 64 KiB (CI: 4 KiB for the
-#                 JSON/binary targets), and the grown corpus is kept for the next run
+#   --long S      the long run: S seconds per target, inputs up to 64 KiB (CI: 4 KiB), and
+#                 the grown corpus is kept for the next long run
 #   --target T    only target T (repeatable), e.g. --target coco_gt
 #   --no-build    use the binaries already in build/fuzz
 #
-# Each target starts from its committed seeds (fuzz/corpus/<target>/) plus the corpus earlier
-# runs grew in build/fuzz/corpus/<target>/ (libFuzzer adds new inputs there, never to the
-# repository). A crash, sanitizer report, leak, timeout (> 10 s for one input) or out-of-memory
-# (> 2 GiB) stops that target; the input is saved as build/fuzz/artifacts/<target>/crash-* (or
-# leak-, timeout-, oom-), with the report in build/fuzz/logs/<target>.log. Reproduce with
+# Each target first replays its regression seeds (fuzz/corpus/<target>/regression-*) whole, then
+# fuzzes from its committed seeds (fuzz/corpus/<target>/); a long run also from the corpus
+# earlier long runs grew in build/fuzz/corpus/<target>/ (libFuzzer adds new inputs there, never
+# to the repository). A crash, sanitizer report, leak, timeout (> 10 s for one input) or
+# out-of-memory (> 2 GiB) stops that target; the input is saved as
+# build/fuzz/artifacts/<target>/crash-* (or leak-, timeout-, oom-), with the report in
+# build/fuzz/logs/<target>.log. Reproduce with
 #   build/fuzz/fuzz_<target> build/fuzz/artifacts/<target>/crash-...
 # Results: RESULTS_DIR/jfd3_ros/fuzz.xml (default RESULTS_DIR: build/fuzz/test_results), one
 # JUnit testcase per target, failed if the target found anything. Prints executions per target.
@@ -33,7 +35,7 @@ while [ $# -gt 0 ]; do
     --long) seconds="$2"; long=1; shift 2 ;;
     --target) only+=("$2"); shift 2 ;;
     --no-build) build=0; shift ;;
-    -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^# Exit status/p' "$0"; exit 0 ;;
     -*) echo "fuzz.sh: unknown option $1" >&2; exit 2 ;;
     *) results_root="$1"; shift ;;
   esac
@@ -86,8 +88,16 @@ if [ "$build" = 1 ]; then
   log "building ${#targets[@]} fuzz targets in $fuzz_build (clang, -j$JFD3_JOBS)"
   build_start=$SECONDS
   mkdir -p "$fuzz_build"
-  if ! { cmake -S "$fuzz_src" -B "$fuzz_build" -DCMAKE_CXX_COMPILER=clang++ >"$fuzz_build/configure.log" 2>&1 &&
-         cmake --build "$fuzz_build" -j"$JFD3_JOBS" -- $(printf 'fuzz_%s ' "${targets[@]}"); }; then
+  # Ninja builds the named targets as one parallel graph (make would build them one by one); a
+  # folder configured for make is reconfigured (its corpus and artifacts stay).
+  if [ -f "$fuzz_build/CMakeCache.txt" ] && [ ! -f "$fuzz_build/build.ninja" ]; then
+    rm -rf "$fuzz_build/CMakeCache.txt" "$fuzz_build/CMakeFiles"
+  fi
+  target_args=()
+  for t in "${targets[@]}"; do target_args+=(--target "fuzz_$t"); done
+  if ! { cmake -S "$fuzz_src" -B "$fuzz_build" -G Ninja -DCMAKE_CXX_COMPILER=clang++ \
+           >"$fuzz_build/configure.log" 2>&1 &&
+         cmake --build "$fuzz_build" -j"$JFD3_JOBS" "${target_args[@]}"; }; then
     for t in "${targets[@]}"; do verdict[$t]=failed; detail[$t]="fuzz target build failed"; done
     write_xml
     log "fuzz build failed (configure log: $fuzz_build/configure.log)"
@@ -118,12 +128,13 @@ total_execs=0
 printf '%-18s %8s %12s %10s %8s  %s\n' target seconds executions exec/s corpus verdict >&2
 for t in "${targets[@]}"; do
   bin="$fuzz_build/fuzz_$t"
+  # Long runs grow build/fuzz/corpus/<target> from run to run; short runs start from the seeds
+  # alone, in a folder emptied each time, so that a local CI run does not drift from a clean one.
   work="$fuzz_build/corpus/$t"
+  [ "$long" = 1 ] || work="$fuzz_build/ci_corpus/$t"
   artifacts="$fuzz_build/artifacts/$t"
   logf="$fuzz_build/logs/$t.log"
   mkdir -p "$work" "$artifacts" "$(dirname "$logf")"
-  # Short runs start from the seeds and whatever earlier runs grew; they do not keep what they
-  # add (CI machines are fresh anyway), so a local CI run does not drift from a clean one.
   [ "$long" = 1 ] || { rm -rf "$work"; mkdir -p "$work"; }
   args=(-max_total_time="$seconds" -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=2048
         -max_len="$max_len" -print_final_stats=1 -artifact_prefix="$artifacts/")
