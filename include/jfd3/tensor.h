@@ -118,4 +118,10 @@ class Tensor {
   Shape shape_;
 };
 
+// Channels [c0, c0 + n) of a [C, H, W] map: contiguous planes, so a plain view. This is how
+// producers write their part of a concatenation in place.
+inline TensorView channels(Tensor& t, int64_t c0, int64_t n) {
+  return TensorView(t.data() + c0 * t.dim(1) * t.dim(2), Shape{n, t.dim(1), t.dim(2)});
+}
+
 }  // namespace jfd3

@@ -33,11 +33,6 @@ namespace {
 
 constexpr int64_t kBase = 2;  // base channel c of JFD3-N
 
-// Channels [c0, c0 + n) of a [C,h,w] map: contiguous planes, so a plain view.
-TensorView channels(Tensor& t, int64_t c0, int64_t n) {
-  return TensorView(t.data() + c0 * t.dim(1) * t.dim(2), Shape{n, t.dim(1), t.dim(2)});
-}
-
 // y += x, element-wise (the ResBlock / FAM residuals and the image skips of F3 and F5).
 void add_inplace(TensorView y, ConstTensorView x, ThreadPool& pool) {
   pool.parallel_for(

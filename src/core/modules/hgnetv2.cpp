@@ -36,10 +36,6 @@
 namespace jfd3 {
 namespace {
 
-TensorView channels(Tensor& t, int64_t c0, int64_t n) {
-  return TensorView(t.data() + c0 * t.dim(1) * t.dim(2), Shape{n, t.dim(1), t.dim(2)});
-}
-
 void add_inplace(TensorView y, ConstTensorView x, ThreadPool& pool) {
   pool.parallel_for(
       y.numel(),

@@ -35,11 +35,6 @@ constexpr float kPeTemperature = 10000.0f;
 
 const Epilogue kSiLU{Act::kSiLU};
 
-// A channel slice [c0, c0 + n) of a [C, H, W] map.
-TensorView channels(Tensor& t, int64_t c0, int64_t n) {
-  return TensorView(t.data() + c0 * t.dim(1) * t.dim(2), Shape{n, t.dim(1), t.dim(2)});
-}
-
 // ConvNormLayer_fuse: conv (no bias, pad (k−1)/2) + BN folded, then `epi`.
 Conv2d conv_norm(const Weights& w, const std::string& name, int64_t cin, int64_t cout, int k,
                  int stride, int groups, Epilogue epi) {
