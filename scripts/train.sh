@@ -19,6 +19,9 @@ if [ $# -ge 1 ] && [ "$1" != "--" ]; then RUN_DIR="$1"; shift; fi
 mkdir -p "$RUN_DIR"
 
 THREADS="${JFD3_THREADS:-$(nproc)}"
+# OpenBLAS (the libblas.so.3 behind torch's Linear) keeps its own pthread pool: match torch's count so
+# runs side by side do not oversubscribe the cores.
+export OPENBLAS_NUM_THREADS="$THREADS" OMP_NUM_THREADS="$THREADS"
 log "training $CONFIG -> $RUN_DIR ($THREADS threads; resumes if a checkpoint exists)"
 cd "$JFD3_ROOT/training"
 nice -n "${JFD3_NICE:-10}" "$JFD3_PYTHON" -u -m jfd3.train --config "$CONFIG" --out "$RUN_DIR" --resume \
