@@ -314,6 +314,24 @@ if(CATKIN_ENABLE_TESTING)
   add_rostest(test/ros/bag.test DEPENDENCIES test_ros_detector)
   # <<< ros interface (issue 4)
 
+  # >>> reliability (issue 8)
+  # Soak, several cameras in one manager, faults, sim time going backwards (docs/reliability.md):
+  # one gtest binary, a .test file per graph. The SIGINT/SIGTERM test starts `detector` itself.
+  add_executable(test_ros_reliability EXCLUDE_FROM_ALL test/ros/test_ros_reliability.cpp)
+  target_link_libraries(test_ros_reliability ${catkin_LIBRARIES} ${GTEST_LIBRARIES})
+  target_include_directories(test_ros_reliability PRIVATE ${catkin_INCLUDE_DIRS}
+                                                          ${GTEST_INCLUDE_DIRS})
+  target_compile_options(test_ros_reliability PRIVATE ${JFD3_WARNINGS})
+  add_dependencies(test_ros_reliability ${${PROJECT_NAME}_EXPORTED_TARGETS} jfd3_ros_test_data
+                   jfd3_ros_nodelet jfd3_ros_detector_node)
+  if(TARGET tests)
+    add_dependencies(tests test_ros_reliability)
+  endif()
+  foreach(test_file soak multi faults simtime)
+    add_rostest(test/ros/${test_file}.test DEPENDENCIES test_ros_reliability)
+  endforeach()
+  # <<< reliability (issue 8)
+
   add_rostest_gtest(test_messages_roundtrip test/messages_roundtrip.test
                     test/test_messages_roundtrip.cpp)
   target_link_libraries(test_messages_roundtrip ${catkin_LIBRARIES})

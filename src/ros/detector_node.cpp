@@ -2,11 +2,24 @@
 // nodelet::Loader (image_proc's pattern), so the node and the nodelet are the same code.
 //
 //   rosrun jfd3_ros detector image:=/camera/image_raw _model:=/path/to/jfd3_n.safetensors
+#include <csignal>
+
 #include <nodelet/loader.h>
 #include <ros/ros.h>
 
+namespace {
+
+// SIGTERM (systemd, docker stop, roslaunch's second try) shuts down as SIGINT does: spin()
+// returns and the loader unloads the nodelet, which finishes its frame and joins its worker.
+// Without this the default action kills the process mid-frame. requestShutdown() only sets a
+// flag, which is what a signal handler may do.
+void on_sigterm(int) { ros::requestShutdown(); }
+
+}  // namespace
+
 int main(int argc, char** argv) {
   ros::init(argc, argv, "detector");
+  std::signal(SIGTERM, on_sigterm);
   ros::NodeHandle pnh("~");
 
   // The two mistakes people make first, with what to type instead.

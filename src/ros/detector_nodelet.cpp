@@ -183,6 +183,7 @@ class DetectorNodelet : public nodelet::Nodelet {
   // Camera model and transforms
   std::mutex info_mutex_;
   sensor_msgs::CameraInfoConstPtr info_;
+  ros::WallTime info_arrival_;  // when info_ came: a camera_info that stopped shows as its age
   sensor_msgs::CameraInfoConstPtr info_used_;  // worker only: the info bearing_model_ was made of
   BearingModel bearing_model_;
   std::string info_problem_;  // worker only: why info_used_ gives no bearings
@@ -201,6 +202,7 @@ class DetectorNodelet : public nodelet::Nodelet {
   std::unique_ptr<diagnostic_updater::TopicDiagnostic> output_diag_;
   double min_rate_ = 0, max_rate_ = 0;  // read by the frequency diagnostics
   ros::WallTimer diag_timer_;
+  ros::Time last_diag_time_;  // diagnostics timer only: to see the ROS clock jump back
   std::mutex stats_mutex_;
   RollingWindow windows_[kNumTimings];
   uint64_t processed_ = 0, rejected_ = 0, rejected_reported_ = 0;
@@ -286,8 +288,17 @@ void DetectorNodelet::onInit() {
 void DetectorNodelet::start_diagnostics() {
   // Started last: the timer runs diagnose() on the callback thread, which must find onInit's
   // members complete (the updater itself is not thread-safe, and onInit runs on the manager's).
-  diag_timer_ = nh_.createWallTimer(ros::WallDuration(0.1),
-                                    [this](const ros::WallTimerEvent&) { updater_->update(); });
+  diag_timer_ = nh_.createWallTimer(ros::WallDuration(0.1), [this](const ros::WallTimerEvent&) {
+    // The updater schedules its next report on ROS time. When that clock jumps back (a bag
+    // played with --loop under sim time) it would stay silent until the clock caught up, a whole
+    // bag length; a report now restarts its schedule from the new time.
+    const ros::Time now = ros::Time::now();
+    if (now < last_diag_time_)
+      updater_->force_update();
+    else
+      updater_->update();
+    last_diag_time_ = now;
+  });
 }
 
 void DetectorNodelet::read_params() {
@@ -395,6 +406,7 @@ void DetectorNodelet::image_cb(const sensor_msgs::ImageConstPtr& msg) {
 void DetectorNodelet::info_cb(const sensor_msgs::CameraInfoConstPtr& msg) {
   std::lock_guard<std::mutex> lock(info_mutex_);
   info_ = msg;
+  info_arrival_ = ros::WallTime::now();
 }
 
 void DetectorNodelet::reconfigure_cb(DetectorConfig& config, uint32_t level) {
@@ -781,8 +793,17 @@ void DetectorNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat
     received = received_;
     dropped = dropped_;
   }
-  std::lock_guard<std::mutex> lock(stats_mutex_);
   const ros::WallTime now = ros::WallTime::now();
+  {
+    // Bearings keep using the last camera_info when it stops coming (a calibration does not
+    // expire); its age tells a stopped camera_info driver from a live one.
+    std::lock_guard<std::mutex> lock(info_mutex_);
+    if (info_)
+      stat.add("camera_info age [s]", (now - info_arrival_).toSec());
+    else
+      stat.add("camera_info age [s]", std::string("none received"));
+  }
+  std::lock_guard<std::mutex> lock(stats_mutex_);
   const double dt = std::max(1e-3, (now - last_report_).toSec());
   stat.add("input rate [Hz]", (received - received_reported_) / dt);
   stat.add("output rate [Hz]", (processed_ - processed_reported_) / dt);
