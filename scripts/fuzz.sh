@@ -4,8 +4,10 @@
 #
 #   scripts/fuzz.sh [RESULTS_DIR] [--seconds S] [--long S] [--target NAME]... [--no-build]
 #
-#   (default)     every target for 8 s (about a minute in all): the CI run
-#   --seconds S   every target for S seconds
+#   (default)     the CI run: deterministic, a fixed number of executions per target from a fixed
+#                 seed (-seed=1 -runs=N, N below; about a minute in all on 2 cores), so the same
+#                 commit always fuzzes the same inputs and a CI failure is never a chance find
+#   --seconds S   every target for S seconds, randomly seeded
 #   --long S      the long run: S seconds per target, inputs up to 64 KiB (CI: 4 KiB), and
 #                 the grown corpus is kept for the next long run
 #   --target T    only target T (repeatable), e.g. --target coco_gt
@@ -25,7 +27,7 @@
 source "$(dirname "$0")/common.sh"
 
 results_root=""
-seconds=8
+seconds=0  # 0: the deterministic CI run
 long=0
 only=()
 build=1
@@ -116,6 +118,21 @@ export LSAN_OPTIONS="suppressions=$fuzz_src/lsan.supp:print_suppressions=0"
 export ASAN_SYMBOLIZER_PATH="${ASAN_SYMBOLIZER_PATH:-$(command -v llvm-symbolizer || true)}"
 [ -n "$ASAN_SYMBOLIZER_PATH" ] || unset ASAN_SYMBOLIZER_PATH
 
+# CI executions per target: about 8 s each at the rates measured on a quiet 2-core machine
+# (docs/reliability.md), so that a loaded CI machine still finishes in a few minutes.
+ci_runs_of() {
+  case "$1" in
+    safetensors) echo 60000 ;;
+    model_load) echo 16000 ;;
+    coco_gt) echo 10000 ;;
+    coco_results) echo 14000 ;;
+    blur_labels) echo 10000 ;;
+    preprocess) echo 1500 ;;
+    frame_conversion) echo 8000 ;;
+    *) echo 5000 ;;
+  esac
+}
+
 dict_of() {
   case "$1" in
     safetensors|model_load) echo "$fuzz_src/safetensors.dict" ;;
@@ -136,8 +153,17 @@ for t in "${targets[@]}"; do
   logf="$fuzz_build/logs/$t.log"
   mkdir -p "$work" "$artifacts" "$(dirname "$logf")"
   [ "$long" = 1 ] || { rm -rf "$work"; mkdir -p "$work"; }
-  args=(-max_total_time="$seconds" -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=2048
+  args=(-timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=2048
         -max_len="$max_len" -print_final_stats=1 -artifact_prefix="$artifacts/")
+  if [ "$seconds" -gt 0 ]; then
+    args+=(-max_total_time="$seconds")
+    backstop=$((seconds + 120))
+  else
+    # The fixed seed and run count make the CI run repeat itself exactly: the corpus folder
+    # starts empty, the seeds are the committed ones, and libFuzzer runs single-threaded.
+    args+=(-seed=1 -runs="$(ci_runs_of "$t")")
+    backstop=600
+  fi
   dict="$(dict_of "$t")"
   [ -z "$dict" ] || args+=(-dict="$dict")
   touch "$logf.start"
@@ -152,7 +178,7 @@ for t in "${targets[@]}"; do
   fi
   # The wall limit is a backstop for a target that stops responding to -max_total_time.
   [ "$rc" -ne 0 ] ||
-    timeout --kill-after=10 $((seconds + 120)) "$bin" "${args[@]}" "$work" "$fuzz_src/corpus/$t" \
+    timeout --kill-after=10 "$backstop" "$bin" "${args[@]}" "$work" "$fuzz_src/corpus/$t" \
       >"$logf" 2>&1 || rc=$?
   dt=$((SECONDS - t0))
   execs="$(sed -n 's/^stat::number_of_executed_units: *//p' "$logf" | tail -1)"

@@ -22,4 +22,19 @@ log "Python tests (training/)"
 (cd "$JFD3_ROOT/training" && "$JFD3_PYTHON" -m pytest -q -p no:cacheprovider \
    --junitxml="$results/jfd3_ros/pytest-training.xml" tests) || log "pytest returned $?"
 
+# >>> reliability (issue 8)
+# The libFuzzer targets (deterministic: fixed seed and run count, about a minute of fuzzing) and
+# the ROS-free gtests under ASan+UBSan in a workspace of their own (docs/reliability.md). Both
+# write JUnit XML into $results/jfd3_ros/, counted below; their own exit status is only logged.
+# The soak and fault rostests run with the other rostests above.
+# A workspace other than the default gets its fuzz and sanitizer builds beside it, not in build/.
+if [ "$JFD3_WS" != "$JFD3_ROOT/build/ws" ]; then
+  export JFD3_FUZZ_BUILD="${JFD3_FUZZ_BUILD:-${JFD3_WS}_fuzz}" JFD3_ASAN_WS="${JFD3_ASAN_WS:-${JFD3_WS}_asan}"
+fi
+log "fuzzing (scripts/fuzz.sh, CI run)"
+bash "$JFD3_ROOT/scripts/fuzz.sh" "$results" || log "fuzz.sh returned $?"
+log "sanitizer suite (scripts/sanitize.sh)"
+bash "$JFD3_ROOT/scripts/sanitize.sh" "$results" || log "sanitize.sh returned $?"
+# <<< reliability (issue 8)
+
 "$JFD3_PYTHON" "$JFD3_ROOT/scripts/count_results.py" "$results"
