@@ -42,6 +42,18 @@ else
   tests+=(test_coco_eval test_blur test_scr test_data_tools)
 fi
 
+# One failed testcase in its own JUnit file (count_results.py counts it as a failure).
+write_failure() {  # file classname name message
+  local msg
+  msg="$(printf '%s' "$4" | sed -e 's/&/\&amp;/g' -e 's/</\&lt;/g' -e 's/>/\&gt;/g' -e 's/"/\&quot;/g')"
+  cat >"$1" <<EOF
+<?xml version="1.0" encoding="UTF-8"?>
+<testsuite name="$2" tests="1" failures="1" errors="0">
+  <testcase classname="$2" name="$3" status="run"><failure message="$msg">$msg</failure></testcase>
+</testsuite>
+EOF
+}
+
 jfd3_install_deps
 
 sanitize_flags="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined"
@@ -56,7 +68,8 @@ fi
 # RelWithDebInfo with -O1 -g1 instead of its -O2 -g: sanitized code compiles twice as slowly
 # as plain code, and these two levels take a third off the build (docs/reliability.md); reports
 # still name file and line. catkin_make passes the -D options to CMake and the targets to ninja.
-jfd3_build --use-ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+# A failed build is a failed test in RESULTS_DIR (CI counts XML, not this script's exit status).
+if ! jfd3_build --use-ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" \
   -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" \
   -DCMAKE_CXX_FLAGS="$sanitize_flags" \
@@ -64,7 +77,15 @@ jfd3_build --use-ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DCMAKE_EXE_LINKER_FLAGS="-fsanitize=address,undefined" \
   -DCMAKE_SHARED_LINKER_FLAGS="-fsanitize=address,undefined" \
   -DCMAKE_MODULE_LINKER_FLAGS="-fsanitize=address,undefined" \
-  "${tests[@]}"
+  "${tests[@]}"; then
+  mkdir -p "$results_root/jfd3_ros"
+  write_failure "$results_root/jfd3_ros/asan-build.xml" asan build \
+    "the sanitizer build in $JFD3_WS failed (see the output above)"
+  log "sanitizer build failed"
+  echo "0 passed, 1 failed"
+  exit 1
+fi
+rm -f "$results_root/jfd3_ros/asan-build.xml"  # a failure of an earlier run
 build_s=$((SECONDS - build_start))
 log "sanitizer build took ${build_s} s"
 
@@ -83,18 +104,6 @@ export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1:exitcode=24"
 export LSAN_OPTIONS="suppressions=$supp:print_suppressions=0"
 export ASAN_SYMBOLIZER_PATH="${ASAN_SYMBOLIZER_PATH:-$(command -v llvm-symbolizer || true)}"
 [ -n "$ASAN_SYMBOLIZER_PATH" ] || unset ASAN_SYMBOLIZER_PATH
-
-# One failed testcase in its own JUnit file (count_results.py counts it as a failure).
-write_failure() {  # file classname name message
-  local msg
-  msg="$(printf '%s' "$4" | sed -e 's/&/\&amp;/g' -e 's/</\&lt;/g' -e 's/>/\&gt;/g' -e 's/"/\&quot;/g')"
-  cat >"$1" <<EOF
-<?xml version="1.0" encoding="UTF-8"?>
-<testsuite name="$2" tests="1" failures="1" errors="0">
-  <testcase classname="$2" name="$3" status="run"><failure message="$msg">$msg</failure></testcase>
-</testsuite>
-EOF
-}
 
 run_start=$SECONDS
 printf '%-28s %8s %6s  %s\n' binary seconds exit verdict >&2

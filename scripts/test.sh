@@ -31,10 +31,17 @@ log "Python tests (training/)"
 if [ "$JFD3_WS" != "$JFD3_ROOT/build/ws" ]; then
   export JFD3_FUZZ_BUILD="${JFD3_FUZZ_BUILD:-${JFD3_WS}_fuzz}" JFD3_ASAN_WS="${JFD3_ASAN_WS:-${JFD3_WS}_asan}"
 fi
+# A script that stopped before writing any result is one failed test, so that it is counted.
+reliability_failed() {  # name pattern
+  log "$1 returned non-zero"
+  compgen -G "$results/jfd3_ros/$2" >/dev/null ||
+    printf '<?xml version="1.0"?>\n<testsuite name="%s" tests="1" failures="1"><testcase classname="%s" name="script" status="run"><failure message="%s stopped before writing results"/></testcase></testsuite>\n' \
+      "$1" "$1" "$1" >"$results/jfd3_ros/$1-script.xml"
+}
 log "fuzzing (scripts/fuzz.sh, CI run)"
-bash "$JFD3_ROOT/scripts/fuzz.sh" "$results" || log "fuzz.sh returned $?"
+bash "$JFD3_ROOT/scripts/fuzz.sh" "$results" || reliability_failed fuzz 'fuzz.xml'
 log "sanitizer suite (scripts/sanitize.sh)"
-bash "$JFD3_ROOT/scripts/sanitize.sh" "$results" || log "sanitize.sh returned $?"
+bash "$JFD3_ROOT/scripts/sanitize.sh" "$results" || reliability_failed sanitize 'asan-*.xml'
 # <<< reliability (issue 8)
 
 "$JFD3_PYTHON" "$JFD3_ROOT/scripts/count_results.py" "$results"
