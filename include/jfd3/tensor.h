@@ -93,6 +93,10 @@ class Tensor {
   // unspecified afterwards (not zeroed).
   void reshape(Shape shape);
   void fill(float value);
+  // Views `capacity` floats of storage owned elsewhere (a Workspace's) instead of owning its
+  // own; reshape() within that capacity keeps the view, beyond it allocates storage of its own.
+  void borrow(float* data, Shape shape, std::size_t capacity);
+  bool owns_storage() const { return data_.get_deleter().owned; }
 
   float* data() { return data_.get(); }
   const float* data() const { return data_.get(); }
@@ -111,7 +115,13 @@ class Tensor {
 
  private:
   struct FreeDeleter {
-    void operator()(float* p) const { std::free(p); }
+    // A constructor rather than a member initializer: the latter would make the deleter
+    // incomplete for unique_ptr's default constructor inside Tensor (a C++ rule).
+    FreeDeleter() noexcept : owned(true) {}
+    bool owned;
+    void operator()(float* p) const {
+      if (owned) std::free(p);
+    }
   };
   std::unique_ptr<float[], FreeDeleter> data_;
   std::size_t capacity_ = 0;
@@ -121,6 +131,9 @@ class Tensor {
 // Channels [c0, c0 + n) of a [C, H, W] map: contiguous planes, so a plain view. This is how
 // producers write their part of a concatenation in place.
 inline TensorView channels(Tensor& t, int64_t c0, int64_t n) {
+  return TensorView(t.data() + c0 * t.dim(1) * t.dim(2), Shape{n, t.dim(1), t.dim(2)});
+}
+inline TensorView channels(const TensorView& t, int64_t c0, int64_t n) {
   return TensorView(t.data() + c0 * t.dim(1) * t.dim(2), Shape{n, t.dim(1), t.dim(2)});
 }
 

@@ -110,6 +110,8 @@ struct Jfd3Model::Impl {
   int64_t h = 0, w = 0;
   // Scratch between modules, sized in prepare().
   Tensor f5, f3, stem_out, guided, c4, c5, p4, p5, logits, boxes;
+  // The modules' own per-frame scratch, shared between them (workspace.h).
+  Workspace ws;
 };
 
 Jfd3Model::Jfd3Model() : impl_(std::make_unique<Impl>()) {}
@@ -152,18 +154,24 @@ void Jfd3Model::prepare(int64_t h, int64_t w) {
   }
   Impl& m = *impl_;
   if (m.h == h && m.w == w) return;
+  m.ws.reset();
+  m.h = m.w = 0;  // until every module is prepared and the workspace committed
   if (m.use_fdd) {
-    m.fdd.prepare(h, w);
+    m.ws.next_module();
+    m.fdd.prepare(h, w, &m.ws);
     m.f5.reshape(Shape{3, h, w});
     m.f3.reshape(Shape{3, h / 4, w / 4});
   }
-  m.stem.prepare(h, w);
+  m.ws.next_module();
+  m.stem.prepare(h, w, &m.ws);
   m.stem_out.reshape(Shape{16, h / 4, w / 4});
   if (m.use_guide) {
-    m.fsgm.prepare(h / 4, w / 4);
+    m.ws.next_module();
+    m.fsgm.prepare(h / 4, w / 4, &m.ws);
     m.guided.reshape(Shape{16, h / 4, w / 4});
   }
-  m.stages.prepare(h / 4, w / 4);
+  m.ws.next_module();
+  m.stages.prepare(h / 4, w / 4, &m.ws);
   m.c4.reshape(Shape{512, h / 16, w / 16});
   m.c5.reshape(Shape{1024, h / 32, w / 32});
   m.encoder.prepare(h / 16, w / 16, h / 32, w / 32);
@@ -172,6 +180,7 @@ void Jfd3Model::prepare(int64_t h, int64_t w) {
   m.decoder.prepare(h / 16, w / 16, h / 32, w / 32);
   m.logits.reshape(Shape{m.decoder.num_queries(), m.info.num_classes});
   m.boxes.reshape(Shape{m.decoder.num_queries(), 4});
+  m.ws.commit();
   m.h = h;
   m.w = w;
 }

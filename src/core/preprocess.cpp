@@ -117,10 +117,11 @@ InputMapping Preprocessor::run(const cv::Mat& frame, Tensor& out) {
                 "unsupported pixel format " + mat_type_name(frame) +
                     ": expected 8-bit grey or BGR, 16-bit grey, or 32-bit float grey");
   }
-  // Unit-range RGB image at the frame's size (CV_32FC3).
+  // Unit-range image at the frame's size: grey stays one channel (CV_32FC1) and is replicated
+  // into the three planes only at the end, which spares a 3-channel copy of the frame (resizing
+  // per channel gives the same values either way); BGR becomes RGB (CV_32FC3).
   if (grey) {
     to_unit_grey(frame);
-    cv::cvtColor(unit_, unit_rgb_, cv::COLOR_GRAY2RGB);
   } else {
     frame.convertTo(unit_, CV_32F, 1.0 / 255.0);
     cv::cvtColor(unit_, unit_rgb_, cv::COLOR_BGR2RGB);
@@ -129,7 +130,7 @@ InputMapping Preprocessor::run(const cv::Mat& frame, Tensor& out) {
   int64_t in_h, in_w;
   input_size(frame.rows, frame.cols, &in_h, &in_w);
   InputMapping map;
-  const cv::Mat* src = &unit_rgb_;
+  const cv::Mat* src = grey ? &unit_ : &unit_rgb_;
   int64_t content_w = in_w, content_h = in_h;
   if (in_h != frame.rows || in_w != frame.cols) {
     if (opt_.resize == ResizePolicy::kLetterbox) {
@@ -138,9 +139,8 @@ InputMapping Preprocessor::run(const cv::Mat& frame, Tensor& out) {
       content_w = std::max<int64_t>(1, std::llround(frame.cols * s));
       content_h = std::max<int64_t>(1, std::llround(frame.rows * s));
     }
-    cv::resize(unit_rgb_, resized_,
-               cv::Size(static_cast<int>(content_w), static_cast<int>(content_h)), 0, 0,
-               cv::INTER_LINEAR);
+    cv::resize(*src, resized_, cv::Size(static_cast<int>(content_w), static_cast<int>(content_h)),
+               0, 0, cv::INTER_LINEAR);
     src = &resized_;
     map.scale_x = static_cast<double>(frame.cols) / content_w;
     map.scale_y = static_cast<double>(frame.rows) / content_h;
@@ -154,6 +154,12 @@ InputMapping Preprocessor::run(const cv::Mat& frame, Tensor& out) {
     float* r0 = out.data() + r * in_w;
     float* r1 = r0 + plane;
     float* r2 = r1 + plane;
+    if (grey) {
+      std::copy(p, p + content_w, r0);
+      std::copy(p, p + content_w, r1);
+      std::copy(p, p + content_w, r2);
+      continue;
+    }
     for (int64_t c = 0; c < content_w; ++c) {
       r0[c] = p[3 * c];
       r1[c] = p[3 * c + 1];

@@ -78,8 +78,16 @@ void Tensor::reshape(Shape shape) {
     float* p = static_cast<float*>(std::aligned_alloc(64, bytes));
     if (p == nullptr) throw std::bad_alloc();
     data_.reset(p);
+    data_.get_deleter().owned = true;
     capacity_ = bytes / sizeof(float);
   }
+  shape_ = shape;
+}
+
+void Tensor::borrow(float* data, Shape shape, std::size_t capacity) {
+  data_.reset(data);
+  data_.get_deleter().owned = false;
+  capacity_ = capacity;
   shape_ = shape;
 }
 

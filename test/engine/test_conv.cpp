@@ -48,6 +48,21 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {12, 12, 5, 2, 1, 12, 13, 17, 2, 2, 2, 2, Act::kReLU},  // depthwise 5x5 stride 2
       {16, 16, 4, 4, 1, 16, 16, 20, 0, 0, 0, 0, Act::kNone},  // SCA convpool 4x4 s4
       {12, 18, 3, 1, 2, 3, 14, 10, 2, 2, 2, 2, Act::kGELU},   // grouped + dilated
+      // The register-blocked direct kernel (stride 1): rows wide enough for its 16- and 8-pixel
+      // vectors plus scalar tails and borders, every block remainder (cout mod 4 = 1, 2, 3, 0).
+      {3, 2, 3, 1, 1, 1, 9, 45, 1, 1, 1, 1, Act::kReLU},     // fe.0-like, 45 = 1+16+16+8+3+1
+      {2, 3, 3, 1, 1, 1, 7, 40, 1, 1, 1, 1, Act::kNone},     // fe.5-like
+      {8, 5, 3, 1, 1, 1, 6, 33, 1, 1, 1, 1, Act::kReLU},     // 5 = 4 + 1
+      {4, 7, 3, 1, 1, 1, 5, 26, 1, 1, 1, 1, Act::kNone},     // 7 = 4 + 3
+      {14, 2, 1, 1, 1, 1, 4, 37, 0, 0, 0, 0, Act::kReLU},    // AFF 1x1
+      {3, 4, 3, 1, 2, 1, 8, 41, 2, 2, 2, 2, Act::kSiLU},     // dilated 2
+      {2, 6, 3, 1, 1, 1, 6, 30, 0, 2, 1, 0, Act::kNone},     // asymmetric padding
+      {2, 2, 5, 1, 1, 1, 7, 25, 0, 0, 0, 0, Act::kNone},     // no padding, 5x5: 3x21 out
+      {24, 24, 5, 1, 1, 24, 9, 50, 2, 2, 2, 2, Act::kReLU},  // depthwise 5x5 stride 1
+      {10, 10, 3, 1, 1, 2, 6, 35, 1, 1, 1, 1, Act::kNone},   // 2 groups of 5 -> 5
+      {3, 8, 3, 1, 1, 1, 4, 5, 1, 1, 1, 1, Act::kNone},      // narrower than one vector
+      // im2col with several column tiles per thread (k = 144: 910 columns a tile).
+      {16, 24, 3, 1, 1, 1, 40, 60, 1, 1, 1, 1, Act::kReLU},
   };
   std::mt19937 rng(7767517);
   for (const Case& c : cases) {

@@ -7,8 +7,10 @@
 //
 // Conv2d is a prepared operator (load → prepare(shape) → forward): it picks its algorithm once
 // (depthwise loop; direct loop for tiny channel counts; 1×1 as a plain GEMM; im2col + GEMM
-// otherwise) and owns its im2col scratch, so forward() allocates nothing. conv2d_ref is the plain
-// loop of the formula above, kept compiled for tests.
+// otherwise). im2col runs one column tile at a time in the thread pool's per-thread scratch
+// (ThreadPool::scratch), so a conv holds no per-size buffer and forward() allocates nothing once
+// the pool's scratch has grown on the first frame. conv2d_ref is the plain loop of the formula
+// above, kept compiled for tests.
 #pragma once
 
 #include <cstdint>
@@ -68,7 +70,8 @@ class Conv2d {
   Epilogue epi_;
   Algo algo_ = Algo::kIm2colGemm;
   Shape prepared_;
-  mutable Tensor col_;  // im2col scratch [Cin/g·kh·kw, H_out·W_out]
+  bool fast_direct_ = false;  // kDirect/kDepthwise at stride 1: the register-blocked kernel
+  Tensor packed_;             // its weights (detail::pack_direct_weights)
 };
 
 }  // namespace jfd3

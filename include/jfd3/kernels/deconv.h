@@ -71,7 +71,6 @@ class Deconv2d {
   Deconv2dParams p_;
   Epilogue epi_;
   Shape prepared_;
-  mutable Tensor acc_;  // [Cout, H_out, W_out]: each output row's phases, phase-major
 };
 
 }  // namespace jfd3

@@ -13,6 +13,7 @@
 #include "jfd3/thread_pool.h"
 #include "jfd3/trace.h"
 #include "jfd3/weights.h"
+#include "jfd3/workspace.h"
 
 namespace jfd3 {
 
@@ -23,8 +24,9 @@ class Fdd {
   Fdd(Fdd&&) noexcept;
   Fdd& operator=(Fdd&&) noexcept;
 
-  void load(const Weights& w);         // w.prefix() == "deblur."
-  void prepare(int64_t h, int64_t w);  // sizes every scratch map; forward() then allocates nothing
+  void load(const Weights& w);  // w.prefix() == "deblur."
+  // Sizes every scratch map (in ws when given, see workspace.h); forward() then allocates nothing.
+  void prepare(int64_t h, int64_t w, Workspace* ws = nullptr);
   void forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool,
                Trace* trace = nullptr) const;
 

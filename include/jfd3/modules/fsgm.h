@@ -20,6 +20,7 @@
 #include "jfd3/thread_pool.h"
 #include "jfd3/trace.h"
 #include "jfd3/weights.h"
+#include "jfd3/workspace.h"
 
 namespace jfd3 {
 
@@ -30,8 +31,9 @@ class Fsgm {
   Fsgm(Fsgm&&) noexcept;
   Fsgm& operator=(Fsgm&&) noexcept;
 
-  void load(const Weights& w);         // w.prefix() == "backbone."
-  void prepare(int64_t h, int64_t w);  // the FSGM map size (H/4, W/4); h, w >= 7 and % 4 == 0
+  void load(const Weights& w);  // w.prefix() == "backbone."
+  // The FSGM map size (H/4, W/4); h, w >= 7 and % 4 == 0. Scratch in ws when given.
+  void prepare(int64_t h, int64_t w, Workspace* ws = nullptr);
   void forward(ConstTensorView stem, ConstTensorView prior, Tensor& out, ThreadPool& pool,
                Trace* trace = nullptr) const;
 

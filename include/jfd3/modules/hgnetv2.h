@@ -14,6 +14,7 @@
 #include "jfd3/thread_pool.h"
 #include "jfd3/trace.h"
 #include "jfd3/weights.h"
+#include "jfd3/workspace.h"
 
 namespace jfd3 {
 
@@ -24,8 +25,8 @@ class HgnetStem {
   HgnetStem(HgnetStem&&) noexcept;
   HgnetStem& operator=(HgnetStem&&) noexcept;
 
-  void load(const Weights& w);         // w.prefix() == "backbone.stem."
-  void prepare(int64_t h, int64_t w);  // input size (H, W multiples of 32)
+  void load(const Weights& w);                                  // w.prefix() == "backbone.stem."
+  void prepare(int64_t h, int64_t w, Workspace* ws = nullptr);  // input size (H, W multiples of 32)
   void forward(ConstTensorView x, Tensor& out, ThreadPool& pool, Trace* trace = nullptr) const;
 
  private:
@@ -40,8 +41,9 @@ class HgnetStages {
   HgnetStages(HgnetStages&&) noexcept;
   HgnetStages& operator=(HgnetStages&&) noexcept;
 
-  void load(const Weights& w);           // w.prefix() == "backbone."
-  void prepare(int64_t h4, int64_t w4);  // size of the stage-0 input (H/4, W/4)
+  void load(const Weights& w);  // w.prefix() == "backbone."
+  // Size of the stage-0 input (H/4, W/4); scratch in ws when given (workspace.h).
+  void prepare(int64_t h4, int64_t w4, Workspace* ws = nullptr);
   void forward(ConstTensorView x, Tensor& c4, Tensor& c5, ThreadPool& pool,
                Trace* trace = nullptr) const;
 

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cstring>
 
+#include "conv_direct.h"
 #include "jfd3/error.h"
 
 namespace jfd3 {
@@ -69,10 +70,11 @@ void apply_epilogue(const Epilogue& epi, float bias, float* y, int64_t n) {
 // EIGEN_STACK_ALLOCATION_LIMIT bytes and on the heap above it. Tiles that keep both within the
 // limit keep the frame loop free of heap allocations (the limit is raised for jfd3_core in
 // CMakeLists.txt so that the tiles stay large enough for Eigen to be efficient).
+constexpr int64_t kMaxPackedFloats = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float);
+
 void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_stride, int64_t n,
                 float* y, int64_t y_stride, const float* bias, const Epilogue& epi) {
-  constexpr int64_t kMaxPacked = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float);
-  const int64_t tile = std::max<int64_t>(1, kMaxPacked / k);
+  const int64_t tile = std::max<int64_t>(1, kMaxPackedFloats / k);
   for (int64_t c0 = 0; c0 < n; c0 += tile) {
     const int64_t cols = std::min(tile, n - c0);
     ConstRowMap X(x + c0, k, cols, Eigen::OuterStride<>(x_stride));
@@ -82,6 +84,37 @@ void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_
       RowMap Y(y + r0 * y_stride + c0, rows, cols, Eigen::OuterStride<>(y_stride));
       Y.noalias() = W * X;
       for (int64_t o = 0; o < rows; ++o) apply_epilogue(epi, bias[r0 + o], &Y(o, 0), cols);
+    }
+  }
+}
+
+// im2col of output pixels [q0, q1): row (c, a, b) of `col` (row stride q1 − q0) holds
+// x[c, i·s − pt + a·d, j·s − pl + b·d] for each output pixel q = i·wo + j, zero outside the map.
+// Walked one output row at a time so the inner loop has no division.
+void im2col_tile(const float* x, int64_t cin, const Geometry& g, const Conv2dParams& p, int64_t q0,
+                 int64_t q1, float* col) {
+  const int64_t n = q1 - q0;
+  for (int64_t c = 0; c < cin; ++c) {
+    const float* xc = x + c * g.h * g.w;
+    for (int64_t a = 0; a < g.kh; ++a) {
+      for (int64_t b = 0; b < g.kw; ++b) {
+        float* dst = col + ((c * g.kh + a) * g.kw + b) * n - q0;
+        for (int64_t q = q0; q < q1;) {
+          const int64_t i = q / g.wo, j0 = q % g.wo;
+          const int64_t j1 = std::min(g.wo, j0 + (q1 - q));
+          const int64_t r = i * p.stride_h - p.pad_top + a * p.dilation;
+          if (r < 0 || r >= g.h) {
+            std::fill(dst + q, dst + q + (j1 - j0), 0.0f);
+            q += j1 - j0;
+            continue;
+          }
+          const float* xr = xc + r * g.w;
+          for (int64_t j = j0; j < j1; ++j, ++q) {
+            const int64_t s = j * p.stride_w - p.pad_left + b * p.dilation;
+            dst[q] = (s >= 0 && s < g.w) ? xr[s] : 0.0f;
+          }
+        }
+      }
     }
   }
 }
@@ -134,7 +167,7 @@ Shape Conv2d::output_shape(const Shape& in) const {
 }
 
 void Conv2d::prepare(const Shape& in) {
-  const Shape out = output_shape(in);
+  output_shape(in);  // validates the input against the weights
   const Geometry g = geometry(in, w_, p_);
   const int64_t cin_g = g.cin / p_.groups;
   prepared_ = in;
@@ -148,7 +181,12 @@ void Conv2d::prepare(const Shape& in) {
     algo_ = Algo::kGemm1x1;
   } else {
     algo_ = Algo::kIm2colGemm;
-    col_.reshape(Shape{cin_g * g.kh * g.kw, out[1] * out[2]});
+  }
+  // The register-blocked kernel covers stride 1; strided direct convs keep the row loop.
+  fast_direct_ =
+      (algo_ == Algo::kDirect || algo_ == Algo::kDepthwise) && p_.stride_h == 1 && p_.stride_w == 1;
+  if (fast_direct_ && packed_.data() == nullptr) {
+    packed_ = detail::pack_direct_weights(w_.weight, p_.groups);
   }
 }
 
@@ -170,6 +208,10 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
   switch (algo_) {
     case Algo::kDepthwise:
     case Algo::kDirect: {
+      if (fast_direct_) {
+        detail::conv2d_direct_s1(x, w_.weight, packed_, bias, p_, epi_, y, pool);
+        return;
+      }
       // One task per (output channel, output row): accumulate every tap into the row, then the
       // epilogue. Rows are independent, so any split over threads gives the same result.
       pool.parallel_for(
@@ -206,33 +248,22 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       return;
     }
     case Algo::kIm2colGemm: {
+      // im2col one column tile at a time into the thread's scratch, then its GEMM: the tile
+      // (k × tile floats, at most the GEMM's packing limit) is still in L2 when the GEMM reads
+      // it, and no conv keeps a whole [k, H_out·W_out] matrix alive between frames.
       const int64_t k = cin_g * g.kh * g.kw;
+      const int64_t tile = std::max<int64_t>(16, kMaxPackedFloats / k);
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
-        pool.parallel_for(
+        pool.parallel_for_chunks(
             hw,
-            [&](int64_t begin, int64_t end) {
-              // im2col of this column block: row (c, a, b), column = output pixel q = i·wo + j,
-              // walked row by row so the inner loop has no division.
-              for (int64_t c = 0; c < cin_g; ++c) {
-                const float* xc = x.data() + (grp * cin_g + c) * g.h * g.w;
-                for (int64_t a = 0; a < g.kh; ++a) {
-                  for (int64_t b = 0; b < g.kw; ++b) {
-                    float* dst = col_.data() + ((c * g.kh + a) * g.kw + b) * hw;
-                    for (int64_t q = begin; q < end;) {
-                      const int64_t i = q / g.wo, j0 = q % g.wo;
-                      const int64_t j1 = std::min(g.wo, j0 + (end - q));
-                      const int64_t r = i * p_.stride_h - p_.pad_top + a * p_.dilation;
-                      const bool row_in = r >= 0 && r < g.h;
-                      for (int64_t j = j0; j < j1; ++j, ++q) {
-                        const int64_t s = j * p_.stride_w - p_.pad_left + b * p_.dilation;
-                        dst[q] = (row_in && s >= 0 && s < g.w) ? xc[r * g.w + s] : 0.0f;
-                      }
-                    }
-                  }
-                }
+            [&](int chunk, int64_t begin, int64_t end) {
+              float* col = pool.scratch(chunk, k * std::min(tile, end - begin));
+              for (int64_t t0 = begin; t0 < end; t0 += tile) {
+                const int64_t t1 = std::min(end, t0 + tile), cols = t1 - t0;
+                im2col_tile(x.data() + grp * cin_g * g.h * g.w, cin_g, g, p_, t0, t1, col);
+                gemm_tiled(wt + grp * cout_g * k, cout_g, k, col, cols, cols,
+                           y.data() + grp * cout_g * hw + t0, hw, bias + grp * cout_g, epi_);
               }
-              gemm_tiled(wt + grp * cout_g * k, cout_g, k, col_.data() + begin, hw, end - begin,
-                         y.data() + grp * cout_g * hw + begin, hw, bias + grp * cout_g, epi_);
             },
             64);
       }

@@ -83,7 +83,7 @@ Shape Deconv2d::output_shape(const Shape& in) const {
 }
 
 void Deconv2d::prepare(const Shape& in) {
-  acc_.reshape(output_shape(in));
+  output_shape(in);  // validates the input against the weights
   prepared_ = in;
 }
 
@@ -103,12 +103,13 @@ void Deconv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const 
   const int64_t h = x.dim(1), w = x.dim(2), ho = out[1], wo = out[2];
   const int64_t cin_g = cin_ / p_.groups, cout_g = cout_ / p_.groups;
   const int64_t sh = p_.stride_h, sw = p_.stride_w;
-  pool.parallel_for(
+  pool.parallel_for_chunks(
       cout_ * ho,
-      [&](int64_t begin, int64_t end) {
+      [&](int chunk, int64_t begin, int64_t end) {
+        // One output row's phases at a time, in the thread's scratch (no per-size buffer).
+        float* acc = pool.scratch(chunk, wo);  // phase φ's columns at acc[start(φ) ...]
         for (int64_t t = begin; t < end; ++t) {
           const int64_t o = t / ho, r = t % ho, grp = o / cout_g;
-          float* acc = acc_.data() + t * wo;  // phase φ's columns at acc[start(φ) ...]
           std::fill(acc, acc + wo, 0.0f);
           for (int64_t a = 0; a < kh_; ++a) {
             // Input row i contributes to output row r through tap a iff r = i·s − pad + a.

@@ -123,10 +123,10 @@ struct Scm {
     main[3] = basic_conv(w, name + ".main.3", p - 3, p / 2, 1, 1, true);
     conv = basic_conv(w, name + ".conv", p, p, 1, 1, false);
   }
-  void prepare(int64_t h, int64_t w, Tensor& t0, Tensor& t1, Tensor& t2) {
-    t0.reshape(Shape{planes / 4, h, w});
-    t1.reshape(Shape{planes / 2, h, w});
-    t2.reshape(Shape{planes / 2, h, w});
+  void prepare(int64_t h, int64_t w, Tensor& t0, Tensor& t1, Tensor& t2, Workspace* ws) {
+    place_or_reshape(ws, t0, Shape{planes / 4, h, w});
+    place_or_reshape(ws, t1, Shape{planes / 2, h, w});
+    place_or_reshape(ws, t2, Shape{planes / 2, h, w});
     main[0].prepare(Shape{3, h, w});
     main[1].prepare(t0.shape());
     main[2].prepare(t1.shape());
@@ -160,16 +160,17 @@ struct Fdd::Impl {
   // Prepared size.
   int64_t h = 0, w = 0;
 
-  // Scratch, sized by prepare(). Full resolution [·,H,W]:
-  mutable Tensor full_a, full_b, full_t;  // [2]
-  mutable Tensor aff0_cat;                // [14] = [res1 (F0), 2×res2, 4×F2]
-  mutable Tensor dec2_cat;                // [4] = [ReLU(fe.4ᵀ), res1']
+  // Scratch, sized by prepare() (placed in the model's Workspace when given). Full resolution:
+  // Full resolution holds 16 channels, not 24: AFF.0's input is also the home of the maps that
+  // live while its slices are unused (see full_views), and Convs.1's input reuses its first
+  // channels once AFF.0 has read them (every full-resolution channel is 1.3 MB at 640×512).
+  mutable Tensor aff0_cat;  // [14] = [res1 (F0), 2×res2, 4×F2]; later [ReLU(fe.4ᵀ), res1', ...]
+  mutable Tensor full_t;    // [2] AFF.0's 1×1 output, read while aff0_cat is rewritten
   // Half resolution [·,H/2,W/2]:
   mutable Tensor half_a, half_b, half_t;  // [4]
   mutable Tensor scm2_cat;                // [4] = [x½, SCM2 chain]
   mutable Tensor scm2_t0, scm2_t1, scm2_t2, z2;
-  mutable Tensor aff1_cat;  // [14] = [½res1, res2 (F1), 2×F2]
-  mutable Tensor dec1_cat;  // [8] = [ReLU(fe.3ᵀ), res2']
+  mutable Tensor aff1_cat;  // [14] = [½res1, res2 (F1), 2×F2]; later [ReLU(fe.3ᵀ), res2', ...]
   // Quarter resolution [·,H/4,W/4]:
   mutable Tensor quarter_a, quarter_b, quarter_t, f2;  // [8]
   mutable Tensor scm1_cat;                             // [8] = [x¼, SCM1 chain]
@@ -209,7 +210,7 @@ void Fdd::load(const Weights& w) {
   m.h = m.w = 0;  // the convs must be prepared again
 }
 
-void Fdd::prepare(int64_t h, int64_t w) {
+void Fdd::prepare(int64_t h, int64_t w, Workspace* ws) {
   Impl& m = *impl_;
   if (!m.loaded) throw Error("Fdd", "prepare() before load()");
   if (h <= 0 || w <= 0 || h % 4 != 0 || w % 4 != 0) {
@@ -219,27 +220,23 @@ void Fdd::prepare(int64_t h, int64_t w) {
   const int64_t c = kBase, h2 = h / 2, w2 = w / 2, h4 = h / 4, w4 = w / 4;
   m.h = h;
   m.w = w;
-  m.full_a.reshape(Shape{c, h, w});
-  m.full_b.reshape(Shape{c, h, w});
-  m.full_t.reshape(Shape{c, h, w});
-  m.aff0_cat.reshape(Shape{7 * c, h, w});
-  m.dec2_cat.reshape(Shape{2 * c, h, w});
-  m.half_a.reshape(Shape{2 * c, h2, w2});
-  m.half_b.reshape(Shape{2 * c, h2, w2});
-  m.half_t.reshape(Shape{2 * c, h2, w2});
-  m.scm2_cat.reshape(Shape{2 * c, h2, w2});
-  m.z2.reshape(Shape{2 * c, h2, w2});
-  m.aff1_cat.reshape(Shape{7 * c, h2, w2});
-  m.dec1_cat.reshape(Shape{4 * c, h2, w2});
-  m.quarter_a.reshape(Shape{4 * c, h4, w4});
-  m.quarter_b.reshape(Shape{4 * c, h4, w4});
-  m.quarter_t.reshape(Shape{4 * c, h4, w4});
-  m.f2.reshape(Shape{4 * c, h4, w4});
-  m.scm1_cat.reshape(Shape{4 * c, h4, w4});
-  m.z4.reshape(Shape{4 * c, h4, w4});
+  place_or_reshape(ws, m.full_t, Shape{c, h, w});
+  place_or_reshape(ws, m.aff0_cat, Shape{7 * c, h, w});
+  place_or_reshape(ws, m.half_a, Shape{2 * c, h2, w2});
+  place_or_reshape(ws, m.half_b, Shape{2 * c, h2, w2});
+  place_or_reshape(ws, m.half_t, Shape{2 * c, h2, w2});
+  place_or_reshape(ws, m.scm2_cat, Shape{2 * c, h2, w2});
+  place_or_reshape(ws, m.z2, Shape{2 * c, h2, w2});
+  place_or_reshape(ws, m.aff1_cat, Shape{7 * c, h2, w2});
+  place_or_reshape(ws, m.quarter_a, Shape{4 * c, h4, w4});
+  place_or_reshape(ws, m.quarter_b, Shape{4 * c, h4, w4});
+  place_or_reshape(ws, m.quarter_t, Shape{4 * c, h4, w4});
+  place_or_reshape(ws, m.f2, Shape{4 * c, h4, w4});
+  place_or_reshape(ws, m.scm1_cat, Shape{4 * c, h4, w4});
+  place_or_reshape(ws, m.z4, Shape{4 * c, h4, w4});
 
-  m.scm2.prepare(h2, w2, m.scm2_t0, m.scm2_t1, m.scm2_t2);
-  m.scm1.prepare(h4, w4, m.scm1_t0, m.scm1_t1, m.scm1_t2);
+  m.scm2.prepare(h2, w2, m.scm2_t0, m.scm2_t1, m.scm2_t2, ws);
+  m.scm1.prepare(h4, w4, m.scm1_t0, m.scm1_t1, m.scm1_t2, ws);
   const Shape full{c, h, w}, half{2 * c, h2, w2}, quarter{4 * c, h4, w4};
   m.feat_extract0.prepare(Shape{3, h, w});
   m.feat_extract1.prepare(full);
@@ -258,8 +255,8 @@ void Fdd::prepare(int64_t h, int64_t w) {
   m.aff1_conv0.prepare(m.aff1_cat.shape());
   m.aff1_conv1.prepare(half);
   m.convs_out0.prepare(quarter);
-  m.convs0.prepare(m.dec1_cat.shape());
-  m.convs1.prepare(m.dec2_cat.shape());
+  m.convs0.prepare(Shape{4 * c, h2, w2});
+  m.convs1.prepare(Shape{2 * c, h, w});
 }
 
 void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, Trace* trace) const {
@@ -282,8 +279,11 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
 
   // 3. F0 = res1, written as the first channels of AFF.0's input.
   const TensorView res1 = channels(m.aff0_cat, 0, c);  // [2,H,W]
-  m.feat_extract0.forward(x, m.full_a, pool);
-  m.encoder[0].forward(m.full_a, m.full_t, m.full_b, res1, pool);
+  // Until step 6 fills them, aff0_cat's channels [c, 4c) are free: Encoder.0's scratch.
+  const TensorView enc_a = channels(m.aff0_cat, c, c), enc_t = channels(m.aff0_cat, 2 * c, c),
+                   enc_b = channels(m.aff0_cat, 3 * c, c);
+  m.feat_extract0.forward(x, enc_a, pool);
+  m.encoder[0].forward(enc_a, enc_t, enc_b, res1, pool);
   if (trace) trace_put(trace, "fdd.F0", res1);
 
   // 4. F1 = res2 = Encoder.1(FAM2(fe.1(res1), z2)), written into AFF.1's input.
@@ -311,27 +311,35 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
   resize_nearest_up(z42, 2, channels(m.aff0_cat, 3 * c, 4 * c), pool);
 
   // 7. AFFs, each writing the second half of its decoder level's Convs input.
+  // As at full resolution: once AFF.1's 1×1 conv has read aff1_cat, its channels [0, 4c) are
+  // Convs.0's input.
+  const TensorView dec1_cat = channels(m.aff1_cat, 0, 4 * c);  // [ReLU(fe.3ᵀ), res2']
   m.aff1_conv0.forward(m.aff1_cat, m.half_t.view(), pool);
-  m.aff1_conv1.forward(m.half_t, channels(m.dec1_cat, 2 * c, 2 * c), pool);  // res2'
+  m.aff1_conv1.forward(m.half_t, channels(dec1_cat, 2 * c, 2 * c), pool);  // res2'
+  // Once AFF.0's 1×1 conv has read aff0_cat, its channels [0, 2c) become Convs.1's input.
+  const TensorView dec2_cat = channels(m.aff0_cat, 0, 2 * c);  // [ReLU(fe.4ᵀ), res1']
   m.aff0_conv0.forward(m.aff0_cat, m.full_t.view(), pool);
-  m.aff0_conv1.forward(m.full_t, channels(m.dec2_cat, c, c), pool);  // res1'
+  m.aff0_conv1.forward(m.full_t, channels(dec2_cat, c, c), pool);  // res1'
 
   // 8. Decoder.0 and the structure prior F3.
   m.decoder[0].forward(m.f2, m.quarter_t, m.quarter_a, m.quarter_b, pool);
   m.convs_out0.forward(m.quarter_b, f3.view(), pool);
   add_inplace(f3, x4, pool);
   if (trace) trace_put(trace, "fdd.F3", f3);
-  m.feat_extract3.forward(m.quarter_b, channels(m.dec1_cat, 0, 2 * c), pool);
+  m.feat_extract3.forward(m.quarter_b, channels(dec1_cat, 0, 2 * c), pool);
 
   // 9. Half-resolution decoder level (ConvsOut.1 / F4 is training-only).
-  m.convs0.forward(m.dec1_cat, m.half_a.view(), pool);
+  m.convs0.forward(dec1_cat, m.half_a.view(), pool);
   m.decoder[1].forward(m.half_a, m.half_t, m.half_b, m.half_a, pool);
-  m.feat_extract4.forward(m.half_a, channels(m.dec2_cat, 0, c), pool);
+  m.feat_extract4.forward(m.half_a, channels(dec2_cat, 0, c), pool);
 
   // 10. Full-resolution decoder level and the restored image F5.
-  m.convs1.forward(m.dec2_cat, m.full_a.view(), pool);
-  m.decoder[2].forward(m.full_a, m.full_t, m.full_b, m.full_a, pool);
-  m.feat_extract5.forward(m.full_a, f5.view(), pool);
+  // Decoder.2's maps in aff0_cat's channels [2c, 5c), past Convs.1's input.
+  const TensorView dec_a = channels(m.aff0_cat, 2 * c, c), dec_t = channels(m.aff0_cat, 3 * c, c),
+                   dec_b = channels(m.aff0_cat, 4 * c, c);
+  m.convs1.forward(dec2_cat, dec_a, pool);
+  m.decoder[2].forward(dec_a, dec_t, dec_b, dec_a, pool);
+  m.feat_extract5.forward(dec_a, f5.view(), pool);
   add_inplace(f5, x, pool);
   if (trace) trace_put(trace, "fdd.F5", f5);
 }

@@ -183,7 +183,7 @@ void Fsgm::load(const Weights& w) {
   m.h = m.w = 0;
 }
 
-void Fsgm::prepare(int64_t h, int64_t w) {
+void Fsgm::prepare(int64_t h, int64_t w, Workspace* ws) {
   Impl& m = *impl_;
   if (!m.loaded) throw Error("backbone.guide", "prepare() called before load()");
   if (h < 8 || w < 8 || h % 4 != 0 || w % 4 != 0) {
@@ -208,19 +208,20 @@ void Fsgm::prepare(int64_t h, int64_t w) {
   m.win1.prepare(kK1, h, w);
   m.win2.prepare(kK2, h, w);
 
-  m.hf3.reshape(Shape{3, h, w});
-  m.hf.reshape(map16);
-  m.pooled.reshape(Shape{kDim, h / 4, w / 4});
-  m.sa.reshape(map16);
-  m.key_map.reshape(map16);
-  m.kpool.reshape(Shape{kDim, 7, 7});
-  m.k.reshape(Shape{kHalf, 7, 7});
-  m.a.reshape(Shape{kHalf, kLogits});
-  m.q.reshape(Shape{kHalf, h, w});
-  m.lepe_out.reshape(map16);
-  m.na.reshape(map16);
-  m.fsgm.reshape(map16);
-  m.logits.reshape(Shape{kSlots, kK2 * kK2, w});
+  // Per-frame scratch only (the HPF's and the windows' tables stay in their objects).
+  place_or_reshape(ws, m.hf3, Shape{3, h, w});
+  place_or_reshape(ws, m.hf, map16);
+  place_or_reshape(ws, m.pooled, Shape{kDim, h / 4, w / 4});
+  place_or_reshape(ws, m.sa, map16);
+  place_or_reshape(ws, m.key_map, map16);
+  place_or_reshape(ws, m.kpool, Shape{kDim, 7, 7});
+  place_or_reshape(ws, m.k, Shape{kHalf, 7, 7});
+  place_or_reshape(ws, m.a, Shape{kHalf, kLogits});
+  place_or_reshape(ws, m.q, Shape{kHalf, h, w});
+  place_or_reshape(ws, m.lepe_out, map16);
+  place_or_reshape(ws, m.na, map16);
+  place_or_reshape(ws, m.fsgm, map16);
+  place_or_reshape(ws, m.logits, Shape{kSlots, kK2 * kK2, w});
 }
 
 // key_map = hf ⊙ (σ(u) + σ(sa)) with the SCA deconv computed block by block: each pooled pixel

@@ -133,13 +133,13 @@ struct HgBlock {
     aggregation1 = conv_bn_act(w, name + ".aggregation.1", out, out / 2, 1);
   }
 
-  void prepare(int64_t h, int64_t w) {
-    cat.reshape(Shape{in + kLayers * mid, h, w});
-    agg_tmp.reshape(Shape{out / 2, h, w});
+  void prepare(int64_t h, int64_t w, Workspace* ws) {
+    place_or_reshape(ws, cat, Shape{in + kLayers * mid, h, w});
+    place_or_reshape(ws, agg_tmp, Shape{out / 2, h, w});
+    if (layers[0].light) place_or_reshape(ws, light_tmp, Shape{mid, h, w});
     for (int t = 0; t < kLayers; ++t) {
       const Shape lin{t == 0 ? in : mid, h, w};
       if (layers[t].light) {
-        light_tmp.reshape(Shape{mid, h, w});
         layers[t].conv1.prepare(lin);
         layers[t].conv.prepare(light_tmp.shape());
       } else {
@@ -221,7 +221,7 @@ void HgnetStem::load(const Weights& w) {
   m.h = m.w = 0;
 }
 
-void HgnetStem::prepare(int64_t h, int64_t w) {
+void HgnetStem::prepare(int64_t h, int64_t w, Workspace* ws) {
   Impl& m = *impl_;
   if (!m.loaded) throw Error("HgnetStem", "prepare() before load()");
   if (h <= 0 || w <= 0 || h % 32 != 0 || w % 32 != 0) {
@@ -231,13 +231,13 @@ void HgnetStem::prepare(int64_t h, int64_t w) {
   m.h = h;
   m.w = w;
   m.stem1.prepare(Shape{3, h, w});
-  m.a.reshape(m.stem1.output_shape(Shape{3, h, w}));
+  place_or_reshape(ws, m.a, m.stem1.output_shape(Shape{3, h, w}));
   m.stem2a.prepare(m.a.shape());
-  m.b.reshape(m.stem2a.output_shape(m.a.shape()));
+  place_or_reshape(ws, m.b, m.stem2a.output_shape(m.a.shape()));
   m.stem2b.prepare(m.b.shape());
-  m.cat.reshape(Shape{32, m.a.dim(1), m.a.dim(2)});
+  place_or_reshape(ws, m.cat, Shape{32, m.a.dim(1), m.a.dim(2)});
   m.stem3.prepare(m.cat.shape());
-  m.c.reshape(m.stem3.output_shape(m.cat.shape()));
+  place_or_reshape(ws, m.c, m.stem3.output_shape(m.cat.shape()));
   m.stem4.prepare(m.c.shape());
 }
 
@@ -293,7 +293,7 @@ void HgnetStages::load(const Weights& w) {
   m.h4 = m.w4 = 0;
 }
 
-void HgnetStages::prepare(int64_t h4, int64_t w4) {
+void HgnetStages::prepare(int64_t h4, int64_t w4, Workspace* ws) {
   Impl& m = *impl_;
   if (!m.loaded) throw Error("HgnetStages", "prepare() before load()");
   if (h4 <= 0 || w4 <= 0 || h4 % 8 != 0 || w4 % 8 != 0) {
@@ -309,10 +309,10 @@ void HgnetStages::prepare(int64_t h4, int64_t w4) {
       st.downsample.prepare(in);
       in = st.downsample.output_shape(in);
     }
-    for (HgBlock& b : st.blocks) b.prepare(in[1], in[2]);
+    for (HgBlock& b : st.blocks) b.prepare(in[1], in[2], ws);
     in = Shape{st.cfg.out, in[1], in[2]};
-    if (i == 0) m.stage0.reshape(in);
-    if (i == 1) m.stage1.reshape(in);
+    if (i == 0) place_or_reshape(ws, m.stage0, in);
+    if (i == 1) place_or_reshape(ws, m.stage1, in);
   }
 }
 

@@ -1,0 +1,175 @@
+#include "conv_direct.h"
+
+#include <algorithm>
+#include <cstring>
+
+namespace jfd3 {
+namespace detail {
+namespace {
+
+// GCC/Clang vector extension: 8 floats, one AVX register on x86-64-v3, two NEON registers on
+// aarch64; the compiler picks the instructions, no intrinsics per architecture.
+typedef float V8 __attribute__((vector_size(32)));
+
+inline V8 load8(const float* p) {
+  V8 v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store8(float* p, V8 v) { std::memcpy(p, &v, sizeof v); }
+
+struct Dims {
+  int64_t cin_g, h, w, kh, kw, ho, wo;
+  int64_t pt, pl, d;
+};
+
+// One output pixel of the block, with bounds checks (the border columns and the tail).
+template <int B>
+inline void pixel(const float* x, const float* wk, const Dims& g, int64_t i, int64_t j,
+                  float* const* out) {
+  float acc[B];
+  for (int o = 0; o < B; ++o) acc[o] = 0.0f;
+  for (int64_t c = 0; c < g.cin_g; ++c) {
+    for (int64_t a = 0; a < g.kh; ++a) {
+      const int64_t r = i - g.pt + a * g.d;
+      if (r < 0 || r >= g.h) continue;
+      const float* xr = x + (c * g.h + r) * g.w;
+      const float* wr = wk + (c * g.kh + a) * g.kw * B;
+      for (int64_t b = 0; b < g.kw; ++b) {
+        const int64_t s = j - g.pl + b * g.d;
+        if (s < 0 || s >= g.w) continue;
+        for (int o = 0; o < B; ++o) acc[o] += wr[b * B + o] * xr[s];
+      }
+    }
+  }
+  for (int o = 0; o < B; ++o) out[o][j] = acc[o];
+}
+
+// N vectors of 8 output pixels starting at column j, all taps inside the map's columns.
+template <int B, int N>
+inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, int64_t j,
+                    float* const* out) {
+  V8 acc[B][N];
+  for (int o = 0; o < B; ++o) {
+    for (int n = 0; n < N; ++n) acc[o][n] = V8{};
+  }
+  for (int64_t c = 0; c < g.cin_g; ++c) {
+    for (int64_t a = 0; a < g.kh; ++a) {
+      const int64_t r = i - g.pt + a * g.d;
+      if (r < 0 || r >= g.h) continue;
+      const float* xr = x + (c * g.h + r) * g.w + j - g.pl;
+      const float* wr = wk + (c * g.kh + a) * g.kw * B;
+      for (int64_t b = 0; b < g.kw; ++b) {
+        V8 xv[N];
+        for (int n = 0; n < N; ++n) xv[n] = load8(xr + b * g.d + 8 * n);
+        for (int o = 0; o < B; ++o) {
+          const float wv = wr[b * B + o];
+          for (int n = 0; n < N; ++n) acc[o][n] += wv * xv[n];
+        }
+      }
+    }
+  }
+  for (int o = 0; o < B; ++o) {
+    for (int n = 0; n < N; ++n) store8(out[o] + j + 8 * n, acc[o][n]);
+  }
+}
+
+// Output row i of a block of B output channels (rows out[0..B)).
+template <int B>
+void block_row(const float* x, const float* wk, const Dims& g, int64_t i, float* const* out) {
+  // Columns whose every tap lies inside [0, w): j − pl ≥ 0 and j − pl + (kw−1)·d ≤ w − 1.
+  const int64_t jl = std::min(g.pl, g.wo);
+  const int64_t jr = std::max(jl, std::min(g.wo, g.w + g.pl - (g.kw - 1) * g.d));
+  for (int64_t j = 0; j < jl; ++j) pixel<B>(x, wk, g, i, j, out);
+  int64_t j = jl;
+  for (; j + 16 <= jr; j += 16) vectors<B, 2>(x, wk, g, i, j, out);
+  for (; j + 8 <= jr; j += 8) vectors<B, 1>(x, wk, g, i, j, out);
+  for (; j < g.wo; ++j) pixel<B>(x, wk, g, i, j, out);
+}
+
+// The bias is added after the taps, as the reference and the previous loop did: starting the sum
+// from it rounds differently, enough to move a box of the detector parity test by 6e-3 px.
+void finish_row(const Epilogue& epi, float bias, float* y, int64_t n) {
+  for (int64_t k = 0; k < n; ++k) y[k] += bias;
+  activate_inplace(epi.act, y, n);
+  if (epi.post_scale != 1.0f || epi.post_bias != 0.0f) {
+    for (int64_t k = 0; k < n; ++k) y[k] = epi.post_scale * y[k] + epi.post_bias;
+  }
+}
+
+}  // namespace
+
+Tensor pack_direct_weights(const Tensor& weight, int groups) {
+  const int64_t cout = weight.dim(0), cin_g = weight.dim(1), taps = weight.dim(2) * weight.dim(3);
+  const int64_t cout_g = cout / groups;
+  Tensor packed(Shape{cout * cin_g * taps});
+  int64_t at = 0;
+  for (int64_t grp = 0; grp < groups; ++grp) {
+    for (int64_t o0 = 0; o0 < cout_g; o0 += kDirectBlock) {
+      const int64_t nb = std::min<int64_t>(kDirectBlock, cout_g - o0);
+      for (int64_t c = 0; c < cin_g; ++c) {
+        for (int64_t t = 0; t < taps; ++t) {
+          for (int64_t o = 0; o < nb; ++o) {
+            packed[at++] = weight[((grp * cout_g + o0 + o) * cin_g + c) * taps + t];
+          }
+        }
+      }
+    }
+  }
+  return packed;
+}
+
+void conv2d_direct_s1(ConstTensorView x, const Tensor& weight, const Tensor& packed,
+                      const float* bias, const Conv2dParams& p, const Epilogue& epi, TensorView y,
+                      ThreadPool& pool) {
+  Dims g;
+  g.cin_g = weight.dim(1);
+  g.h = x.dim(1);
+  g.w = x.dim(2);
+  g.kh = weight.dim(2);
+  g.kw = weight.dim(3);
+  g.ho = y.dim(1);
+  g.wo = y.dim(2);
+  g.pt = p.pad_top;
+  g.pl = p.pad_left;
+  g.d = p.dilation;
+  const int64_t cout = weight.dim(0), cout_g = cout / p.groups, taps = g.kh * g.kw;
+  const int64_t blocks_per_group = (cout_g + kDirectBlock - 1) / kDirectBlock;
+  const int64_t blocks = p.groups * blocks_per_group, hw = g.ho * g.wo;
+  // One task per (block, output row); rows of a block are independent, so any split over
+  // threads gives the same result.
+  pool.parallel_for(
+      blocks * g.ho,
+      [&](int64_t begin, int64_t end) {
+        for (int64_t t = begin; t < end; ++t) {
+          const int64_t blk = t / g.ho, i = t % g.ho;
+          const int64_t grp = blk / blocks_per_group, o0 = (blk % blocks_per_group) * kDirectBlock;
+          const int nb = static_cast<int>(std::min<int64_t>(kDirectBlock, cout_g - o0));
+          const int64_t o_first = grp * cout_g + o0;
+          const float* xg = x.data() + grp * g.cin_g * g.h * g.w;
+          const float* wk = packed.data() + (grp * cout_g + o0) * g.cin_g * taps;
+          float* out[kDirectBlock];
+          for (int o = 0; o < nb; ++o) out[o] = y.data() + (o_first + o) * hw + i * g.wo;
+          const float* bb = bias + o_first;
+          switch (nb) {
+            case 4:
+              block_row<4>(xg, wk, g, i, out);
+              break;
+            case 3:
+              block_row<3>(xg, wk, g, i, out);
+              break;
+            case 2:
+              block_row<2>(xg, wk, g, i, out);
+              break;
+            default:
+              block_row<1>(xg, wk, g, i, out);
+              break;
+          }
+          for (int o = 0; o < nb; ++o) finish_row(epi, bb[o], out[o], g.wo);
+        }
+      },
+      4);
+}
+
+}  // namespace detail
+}  // namespace jfd3

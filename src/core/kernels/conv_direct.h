@@ -1,0 +1,35 @@
+// Conv2d's register-blocked direct kernel for stride-1 convolutions with few channels per group
+// (the MIMO-UNet's 2–14-channel convs at full resolution, the depthwise convs). Internal to
+// jfd3_core: Conv2d picks it and tests compare Conv2d against conv2d_ref.
+//
+// Why: the simple direct loop adds one tap at a time into the output row, i.e. it loads and
+// stores every output value cin·kh·kw times. Here up to four output channels × 16 pixels stay in
+// registers while all taps are summed, so each input vector is loaded once per block of four
+// output channels and each output value is stored once.
+#pragma once
+
+#include <cstdint>
+
+#include "jfd3/kernels/activation.h"
+#include "jfd3/kernels/conv.h"
+#include "jfd3/tensor.h"
+#include "jfd3/thread_pool.h"
+
+namespace jfd3 {
+namespace detail {
+
+// Output channels per register block.
+constexpr int kDirectBlock = 4;
+
+// Weights [Cout, Cin/g, kh, kw] re-ordered per block of kDirectBlock output channels (within a
+// group) as [block][c][a][b][o in block], so the taps of one input value are adjacent.
+Tensor pack_direct_weights(const Tensor& weight, int groups);
+
+// y = epi(conv(x) + bias) for stride 1, any padding, dilation and groups. x [Cin, H, W],
+// y preshaped [Cout, Ho, Wo]. packed from pack_direct_weights.
+void conv2d_direct_s1(ConstTensorView x, const Tensor& weight, const Tensor& packed,
+                      const float* bias, const Conv2dParams& p, const Epilogue& epi, TensorView y,
+                      ThreadPool& pool);
+
+}  // namespace detail
+}  // namespace jfd3
