@@ -3,7 +3,15 @@
 // ratios measured together, never numbers from different runs).
 //
 //   jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--runs N] [--warmup N]
-//              [--json OUT] [--no-peers]
+//              [--json OUT] [--no-peers] [--work-dir DIR]
+//
+// --work-dir keeps the peers' input tensors and the ONNX exports in DIR and reuses an export found
+// there (exporting takes longer than timing; a later run in a quiet window then only times).
+//
+// Peak RSS is measured per configuration in a child process (this binary with --rss-only) that
+// loads the model and runs a few frames of that one size: getrusage's peak of this process
+// would mix every size and thread count it ran.
+#include <malloc.h>
 #include <sys/resource.h>
 #include <unistd.h>
 
@@ -35,10 +43,11 @@ namespace {
 
 const char* kUsage =
     "usage: jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--runs N] [--warmup N]\n"
-    "                  [--json OUT] [--no-peers]\n"
+    "                  [--json OUT] [--no-peers] [--rss-only] [--work-dir DIR]\n"
     "defaults: sizes 512x640 and 640x640, threads 1 and 2, 30 runs after 3 warm-up runs.\n"
     "Peers (PyTorch via /usr/bin/python3, ONNX Runtime via node + scripts/install_ort.sh) run on\n"
-    "the same weights and the same input tensor.\n";
+    "the same weights and the same input tensor. --rss-only (one --size, one --threads) runs\n"
+    "the detector alone and prints its peak RSS as JSON (what the table's RSS column runs).\n";
 
 struct Stats {
   double min = 0, median = 0;
@@ -86,14 +95,59 @@ struct Config {
   int h, w, threads;
 };
 
+cv::Mat bench_frame(const cv::Mat& sample, int h, int w) {
+  cv::Mat frame;
+  cv::resize(sample, frame, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
+  return frame;
+}
+
+// The --rss-only child: the detector process at one size, nothing else.
+int rss_only(const std::string& model, const cv::Mat& sample, int h, int w, int threads, int runs) {
+  jfd3::DetectorOptions opt;
+  opt.model_path = model;
+  opt.threads = threads;
+  jfd3::Detector det(opt);
+  const cv::Mat frame = bench_frame(sample, h, w);
+  jfd3::DetectionResult r;
+  for (int i = 0; i < runs; ++i) det.detect(frame, r);
+  // The heap in use (the engine's buffers and weights; mapped libraries are the rest of the RSS).
+  const struct mallinfo2 mi = mallinfo2();
+  std::printf("{\"peak_rss_mb\": %.2f, \"heap_mb\": %.2f}\n", peak_rss_mb(),
+              static_cast<double>(mi.uordblks + mi.hblkhd) / (1 << 20));
+  return 0;
+}
+
+// The two scaling targets from the configurations measured: 1→2 thread speed-up per size, and
+// ms per megapixel per size and thread count (flat = linear in pixels).
+void print_scaling(nlohmann::json& report) {
+  const nlohmann::json& cfgs = report["configs"];
+  for (const auto& a : cfgs) {
+    if (a["threads"] != 1) continue;
+    for (const auto& b : cfgs) {
+      if (b["threads"] != 2 || b["size"] != a["size"]) continue;
+      const double s = a["jfd3_median_ms"].get<double>() / b["jfd3_median_ms"].get<double>();
+      std::printf("threads 1->2 at %dx%d: %.2fx\n", a["size"][0].get<int>(),
+                  a["size"][1].get<int>(), s);
+      report["speedup_1_to_2"][std::to_string(a["size"][0].get<int>()) + "x" +
+                               std::to_string(a["size"][1].get<int>())] = s;
+    }
+  }
+  for (const auto& c : cfgs) {
+    const double mp = c["size"][0].get<double>() * c["size"][1].get<double>() / 1e6;
+    std::printf("%dx%d, %d thr: %.1f ms per megapixel\n", c["size"][0].get<int>(),
+                c["size"][1].get<int>(), c["threads"].get<int>(),
+                c["jfd3_median_ms"].get<double>() / mp);
+  }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string model = JFD3_DEFAULT_MODEL, json_out;
+  std::string model = JFD3_DEFAULT_MODEL, json_out, work_dir;
   std::vector<std::pair<int, int>> sizes;
   std::vector<int> thread_counts;
   int runs = 30, warmup = 3;
-  bool peers = true;
+  bool peers = true, rss_child = false;
   try {
     ArgCursor args(argc, argv);
     while (!args.done()) {
@@ -110,6 +164,10 @@ int main(int argc, char** argv) {
         thread_counts.push_back(static_cast<int>(args.integer(a)));
       else if (a == "--no-peers")
         peers = false;
+      else if (a == "--rss-only")
+        rss_child = true;
+      else if (a == "--work-dir")
+        work_dir = args.value(a);
       else if (a == "--size") {
         const std::string v = args.value(a);
         int h = 0, w = 0;
@@ -125,14 +183,34 @@ int main(int argc, char** argv) {
       }
     }
     if (runs < 1 || warmup < 0) throw UsageError{"--runs >= 1, --warmup >= 0"};
+    if (rss_child && (sizes.size() != 1 || thread_counts.size() != 1)) {
+      throw UsageError{"--rss-only takes exactly one --size and one --threads"};
+    }
   } catch (const UsageError& e) {
     std::cerr << "jfd3_bench: " << e.message << "\n" << kUsage;
     return 2;
   }
+  const std::string src = JFD3_SOURCE_DIR;
+  const cv::Mat sample =
+      cv::imread(src + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_GRAYSCALE);
+  if (sample.empty()) {
+    std::cerr << "jfd3_bench: " << src << "/test/fixtures/IR_DRONE_025_f100.png missing\n";
+    return 1;
+  }
+  if (rss_child) {
+    try {
+      return rss_only(model, sample, sizes[0].first, sizes[0].second, thread_counts[0],
+                      std::max(runs, 1));
+    } catch (const jfd3::Error& e) {
+      std::cerr << "jfd3_bench: " << e.what() << "\n";
+      return 1;
+    }
+  }
   if (sizes.empty()) sizes = {{512, 640}, {640, 640}};
   if (thread_counts.empty()) thread_counts = {1, 2};
-  const std::string src = JFD3_SOURCE_DIR;
-  const fs::path tmp = fs::temp_directory_path() / ("jfd3_bench_" + std::to_string(getpid()));
+  const fs::path tmp = work_dir.empty()
+                           ? fs::temp_directory_path() / ("jfd3_bench_" + std::to_string(getpid()))
+                           : fs::path(work_dir);
   fs::create_directories(tmp);
 
   nlohmann::json report = {{"model", model}, {"runs", runs}, {"warmup", warmup}, {"configs", {}}};
@@ -144,21 +222,17 @@ int main(int argc, char** argv) {
                 return s;
               }()
                   .c_str());
-  std::printf("%-9s %3s | %7s %7s %7s %7s %7s %7s %7s | %8s %8s | %8s %8s | %6s %6s\n", "size",
-              "thr", "pre", "fdd", "stem+g", "backbn", "enc", "dec", "post", "jfd3 med", "min",
-              "ort med", "torch", "/ort", "/torch");
+  std::printf("%-9s %3s | %7s %7s %7s %7s %7s %7s %7s | %8s %8s | %8s %8s | %6s %6s | %6s\n",
+              "size", "thr", "pre", "fdd", "stem+g", "backbn", "enc", "dec", "post", "jfd3 med",
+              "min", "ort med", "torch", "/ort", "/torch", "RSS MB");
   try {
-    const cv::Mat sample =
-        cv::imread(src + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_GRAYSCALE);
-    if (sample.empty()) throw jfd3::Error(src + "/test/fixtures", "bench sample frame missing");
     for (int threads : thread_counts) {
       jfd3::DetectorOptions opt;
       opt.model_path = model;
       opt.threads = threads;
       jfd3::Detector det(opt);
       for (const auto& [h, w] : sizes) {
-        cv::Mat frame;
-        cv::resize(sample, frame, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
+        const cv::Mat frame = bench_frame(sample, h, w);
         jfd3::DetectionResult r;
         std::vector<double> total, st[7];
         for (int i = 0; i < warmup + runs; ++i) {
@@ -204,8 +278,11 @@ int main(int argc, char** argv) {
               tmp / ("model_" + std::to_string(h) + "x" + std::to_string(w) + ".onnx");
           const std::string size = std::to_string(h) + "x" + std::to_string(w);
           const nlohmann::json t = run_json(
-              "cd " + shell_quote(src + "/training") +
-              " && /usr/bin/python3 -m jfd3.bench_torch --model " +
+              // Debian's torch calls OpenBLAS (pthreads) for Linear/matmul, which would otherwise
+              // use every core whatever torch.set_num_threads says.
+              "cd " + shell_quote(src + "/training") + " && OPENBLAS_NUM_THREADS=" +
+              std::to_string(threads) + " OMP_NUM_THREADS=" + std::to_string(threads) +
+              " /usr/bin/python3 -m jfd3.bench_torch --model " +
               shell_quote(fs::absolute(model).string()) + " --size " + size + " --threads " +
               std::to_string(threads) + " --runs " + std::to_string(runs) + " --warmup " +
               std::to_string(warmup) + " --input " + shell_quote(in.string()) +
@@ -234,16 +311,29 @@ int main(int argc, char** argv) {
           if (ort > 0) cfg["ratio_vs_ort"] = e2e.median / ort;
           if (torch > 0) cfg["ratio_vs_torch"] = e2e.median / torch;
         }
+        // Peak RSS of a detector-only process at this size (see the file comment).
+        double rss = 0;
+        {
+          const nlohmann::json m = run_json(
+              shell_quote(fs::read_symlink("/proc/self/exe").string()) + " --rss-only --model " +
+              shell_quote(model) + " --size " + std::to_string(h) + "x" + std::to_string(w) +
+              " --threads " + std::to_string(threads) + " --runs 3");
+          if (!m.is_null()) {
+            rss = m["peak_rss_mb"].get<double>();
+            cfg["peak_rss_mb"] = rss;
+          }
+        }
         std::printf(
             "%4dx%-4d %3d | %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f | %8.2f %8.2f | %8.2f %8.2f "
-            "| %6.2f %6.2f\n",
+            "| %6.2f %6.2f | %6.1f\n",
             h, w, threads, med[0], med[1], med[2], med[3], med[4], med[5], med[6], e2e.median,
             e2e.min, ort, torch, ort > 0 ? e2e.median / ort : 0.0,
-            torch > 0 ? e2e.median / torch : 0.0);
+            torch > 0 ? e2e.median / torch : 0.0, rss);
         std::fflush(stdout);
         report["configs"].push_back(cfg);
         if (h == 512 && w == 640 && threads == 2) {  // the headline configuration of the issues
           report["jfd3_median_ms"] = e2e.median;
+          report["peak_rss_mb"] = rss;
           if (ort > 0) report["ort_median_ms"] = ort;
           if (torch > 0) report["torch_median_ms"] = torch;
           report["stages_median_ms"] = cfg["stages_median_ms"];
@@ -252,13 +342,11 @@ int main(int argc, char** argv) {
     }
   } catch (const jfd3::Error& e) {
     std::cerr << "jfd3_bench: " << e.what() << "\n";
-    fs::remove_all(tmp);
+    if (work_dir.empty()) fs::remove_all(tmp);
     return 1;
   }
-  fs::remove_all(tmp);
-  report["peak_rss_mb"] = peak_rss_mb();
-  std::printf("peak RSS %.1f MB (this process: the engine only; peers run in their own)\n",
-              peak_rss_mb());
+  if (work_dir.empty()) fs::remove_all(tmp);
+  print_scaling(report);
   if (report.contains("params")) {
     std::printf("params %.3f M (inference path)", report["params"].get<double>() / 1e6);
     for (auto& [size, g] : report["gflops"].items())
