@@ -160,6 +160,8 @@ target_include_directories(jfd3_ros_nodelet PRIVATE ${catkin_INCLUDE_DIRS})
 add_dependencies(jfd3_ros_nodelet ${PROJECT_NAME}_gencfg ${${PROJECT_NAME}_EXPORTED_TARGETS}
                  ${catkin_EXPORTED_TARGETS})
 target_compile_options(jfd3_ros_nodelet PRIVATE ${JFD3_WARNINGS})
+# ~model's default when unset (rosrun jfd3_ros detector): the shipped model, as for the tools.
+target_compile_definitions(jfd3_ros_nodelet PRIVATE JFD3_DEFAULT_MODEL="${JFD3_DEFAULT_MODEL}")
 
 add_executable(jfd3_ros_detector_node src/ros/detector_node.cpp)
 set_target_properties(jfd3_ros_detector_node PROPERTIES OUTPUT_NAME detector)
@@ -206,7 +208,7 @@ install(TARGETS jfd3_ros_nodelet jfd3_ros_detector_node jfd3_ros_detection_monit
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 install(FILES ${JFD3_DEMO_DIR}/ir_drone_025.bag DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/demo)
-install(DIRECTORY launch config rviz cfg DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
+install(DIRECTORY launch config rviz cfg models DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
         USE_SOURCE_PERMISSIONS)
 install(DIRECTORY include/jfd3_ros/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
 # <<< ros interface (issue 4)

@@ -328,9 +328,11 @@ void DetectorNodelet::read_params() {
   read_param(pnh_, "max_stamp_delay", p.max_stamp_delay, problems);
   for (const auto& msg : validate(p)) problems.push_back("~" + msg);
   for (const auto& msg : problems) NODELET_ERROR("parameter refused: %s", msg.c_str());
-  if (p.model.empty())
-    NODELET_ERROR(
-        "~model is not set: pass the model file, e.g. model:=/path/to/jfd3_n.safetensors");
+  if (p.model.empty()) {
+    // Unset: the shipped model, as jfd3_detect does (the launch files pass theirs explicitly).
+    p.model = JFD3_DEFAULT_MODEL;
+    NODELET_INFO("~model not set: using the shipped model %s", p.model.c_str());
+  }
 
   // The reconfigure server starts from the parameter server: give it the checked values.
   pnh_.setParam("score_threshold", p.score_threshold);
