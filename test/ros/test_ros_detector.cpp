@@ -412,7 +412,9 @@ TEST_F(Nodelet, FramesFasterThanProcessingAreDroppedNotQueued) {
   Camera& a = graph->a;
   const std::string status = "cam_a/detector: detector";
   const std::string f = "cam_a_optical";
-  const auto probe = a.detect(mono8_msg(512, 640, f, ros::Time(0)));  // prepares the size
+  // The first frame of a size prepares the model for it: at 640x512 that took over 30 s on the
+  // shared machine at load 12 (nice 10), hence the longer wait.
+  const auto probe = a.detect(mono8_msg(512, 640, f, ros::Time(0)), 120.0);
   ASSERT_TRUE(probe);
   // Idle: every frame received is accounted for, and every array we got is counted.
   auto idle = [&](const diagnostic_msgs::DiagnosticStatus& s) {
