@@ -338,7 +338,9 @@ def run(cfg: Dict, out_dir: str, resume: bool = False) -> Dict:
                                            "world_size": world, "optim": cfg["optim"], "ema": cfg["ema"],
                                            "ema_updates": ema.updates if ema else 0,
                                            "lambda_switch_step": lcfg.get("lambda_switch_step")},
-                              "commit": git_commit(), "weights": "ema" if ema is not None else "model"})
+                              "commit": git_commit(), "weights": "ema" if ema is not None else "model",
+                              # a fine-tune names what it started from (a stage-1 export, a backbone)
+                              "init_from": init_from})
     log(f"exported EMA weights to {model_path}")
     summary["model"] = model_path
     if dcfg.get("val"):
