@@ -111,7 +111,13 @@ def main(argv=None) -> int:
             parser.error("--coco needs --out")
         gt = json.load(open(args.coco))
         root = args.image_root or "."
-        cats = [c["id"] for c in sorted(gt["categories"], key=lambda c: c["id"])]
+        # The model's classes -> the ground truth's category ids, matched by name as jfd3_detect does;
+        # detections of a class the ground truth lacks are dropped (after the top 100, as there).
+        by_name = {c["name"]: c["id"] for c in gt["categories"]}
+        cats = {i: by_name[n] for i, n in enumerate(names) if n in by_name}
+        if not cats:
+            print(f"{args.coco}: none of the model's classes is a category of the ground truth", file=sys.stderr)
+            return 1
         results, times = [], []
         for im in gt["images"]:
             frame = cv2.imread(f"{root}/{im['file_name']}", cv2.IMREAD_UNCHANGED)
@@ -121,6 +127,8 @@ def main(argv=None) -> int:
             result, ms = run_frame(model, post, frame)
             times.append(ms)
             for d in detections_list(result, frame.shape[1], frame.shape[0]):
+                if d["label"] not in cats:
+                    continue
                 x1, y1, x2, y2 = d["box"]
                 results.append({"image_id": im["id"], "category_id": cats[d["label"]],
                                 "bbox": [x1, y1, x2 - x1, y2 - y1], "score": d["score"]})

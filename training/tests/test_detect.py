@@ -76,3 +76,33 @@ def test_missing_image_is_an_error(model_path, tmp_path):
     (tmp_path / "gt.json").write_text(json.dumps(gt))
     assert detect.main(["--model", model_path, "--coco", str(tmp_path / "gt.json"), "--image-root",
                         str(tmp_path), "--out", str(tmp_path / "dt.json")]) == 1
+
+
+def test_coco_mode_keeps_only_the_classes_the_ground_truth_has(model_path, tmp_path):
+    # As jfd3_detect: model classes are matched to categories by name, the others dropped after
+    # the top 100, so a bird-only ground truth gets exactly the bird detections of the full run.
+    frame = np.random.default_rng(1).integers(0, 255, (256, 320), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "f.png"), frame)
+    image = [{"id": 5, "file_name": "f.png", "width": 320, "height": 256}]
+
+    def run(categories, name):
+        (tmp_path / f"{name}.json").write_text(json.dumps({"images": image, "annotations": [],
+                                                           "categories": categories}))
+        assert detect.main(["--model", model_path, "--coco", str(tmp_path / f"{name}.json"),
+                            "--image-root", str(tmp_path), "--out", str(tmp_path / f"{name}_dt.json")]) == 0
+        return json.loads((tmp_path / f"{name}_dt.json").read_text())
+
+    both = run([{"id": 1, "name": "drone"}, {"id": 2, "name": "bird"}], "both")
+    birds = run([{"id": 7, "name": "bird"}], "birds")
+    assert len(both) == detect.MAX_DETECTIONS
+    assert [r["score"] for r in birds] == [r["score"] for r in both if r["category_id"] == 2]
+    assert {r["category_id"] for r in birds} <= {7}
+
+
+def test_coco_mode_refuses_a_ground_truth_without_the_models_classes(model_path, tmp_path):
+    cv2.imwrite(str(tmp_path / "f.png"), np.zeros((256, 320), np.uint8))
+    gt = {"images": [{"id": 1, "file_name": "f.png", "width": 320, "height": 256}], "annotations": [],
+          "categories": [{"id": 1, "name": "helicopter"}]}
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    assert detect.main(["--model", model_path, "--coco", str(tmp_path / "gt.json"), "--image-root",
+                        str(tmp_path), "--out", str(tmp_path / "dt.json")]) == 1
