@@ -34,7 +34,7 @@ def main(argv):
     for name, folder in runs:
         e = load(folder, "svanstrom_blurred")
         a, d = e["all"], e["per_class"]["drone"]
-        print(f"| {name} | " + " | ".join(fmt(x[k]) for x in (a, d) for k in ("AP50", "AR50", "AP", "AR")) + " |")
+        print(f"| {name} | " + " | ".join(fmt(x[k]) for x in (a, d) for k in ("AP50", "AR50", "AP", "AR100")) + " |")
     print("\nBy blur level (drone AP50 / all-class AP50):\n")
     print("| model | " + " | ".join(LEVELS) + " | sharp frames | Anti-UAV 640×512 (blurred, drone) |")
     print("|---|" + "---|" * (len(LEVELS) + 2))
