@@ -139,12 +139,19 @@ def main(argv=None) -> int:
 
     if args.video:
         frames = []
-        for index, frame in video_frames(args.video, max(1, args.video_step)):
-            result, ms = run_frame(model, post, frame)
-            frames.append({"frame": index, "width": int(frame.shape[1]), "height": int(frame.shape[0]),
-                           "detections": detections_list(result, frame.shape[1], frame.shape[0], 0.01)})
-            best = max((d["score"] for d in frames[-1]["detections"]), default=0.0)
-            print(f"frame {index}: {ms:.0f} ms, best score {best:.3f}")
+        try:
+            for index, frame in video_frames(args.video, max(1, args.video_step)):
+                result, ms = run_frame(model, post, frame)
+                frames.append({"frame": index, "width": int(frame.shape[1]), "height": int(frame.shape[0]),
+                               "detections": detections_list(result, frame.shape[1], frame.shape[0], 0.01)})
+                best = max((d["score"] for d in frames[-1]["detections"]), default=0.0)
+                print(f"frame {index}: {ms:.0f} ms, best score {best:.3f}")
+        except OSError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+        if not frames:
+            print(f"error: {args.video}: no frames decoded", file=sys.stderr)
+            return 1
         if args.reference_out:
             ref = {"model_fnv1a64": file_fingerprint(args.model), "video": args.video.split("/")[-1],
                    "video_step": args.video_step, "min_score": 0.01, "frames": frames}

@@ -106,3 +106,10 @@ def test_coco_mode_refuses_a_ground_truth_without_the_models_classes(model_path,
     (tmp_path / "gt.json").write_text(json.dumps(gt))
     assert detect.main(["--model", model_path, "--coco", str(tmp_path / "gt.json"), "--image-root",
                         str(tmp_path), "--out", str(tmp_path / "dt.json")]) == 1
+
+
+def test_unreadable_video_is_an_error(model_path, tmp_path):
+    (tmp_path / "bad.mp4").write_bytes(b"not a video")
+    assert detect.main(["--model", model_path, "--video", str(tmp_path / "bad.mp4"),
+                        "--reference-out", str(tmp_path / "ref.json")]) == 1
+    assert not (tmp_path / "ref.json").exists()
