@@ -359,7 +359,10 @@ void DetectorNodelet::advertise_and_subscribe() {
   };
   image_transport::SubscriberStatusCallback image_cb =
       [this](const image_transport::SingleSubscriberPublisher&) { connect_cb(); };
-  detections_pub_ = nh_.advertise<DetectionArray>("detections", 1, cb, cb);
+  // An outgoing queue of a few arrays: with 1, a subscriber whose connection was not served in
+  // time lost arrays under CPU starvation (3 of 358 in a 100 Hz soak); arrays are small and a
+  // fast subscriber sees no added latency.
+  detections_pub_ = nh_.advertise<DetectionArray>("detections", 10, cb, cb);
   markers_pub_ = nh_.advertise<visualization_msgs::MarkerArray>("markers", 1, cb, cb);
   it_.reset(new image_transport::ImageTransport(nh_));
   image_pub_ = it_->advertise("detection_image", 1, image_cb, image_cb);

@@ -154,9 +154,9 @@ void run_soak(double rate) {
   const double n_sent = static_cast<double>(sent.size());
   EXPECT_EQ(rejected, 0) << Diagnostics::value(after, "last error");
   EXPECT_EQ(received, processed + dropped) << "a frame neither processed nor counted as dropped";
-  // Published: the node's counter. Delivered to this test: all but a few, as `detections` has
-  // an outgoing queue of 1, which loses an array when the sending thread gets no CPU in time
-  // (3 of 358 at 100 Hz, load 8 on 2 cores).
+  // Published: the node's counter. Delivered to this test: all but a few at most (with the
+  // outgoing queue of 1 that `detections` had, 3 of 358 were lost at 100 Hz, load 8 on 2 cores;
+  // the queue is 10 now).
   EXPECT_LE(static_cast<double>(arrays.size()), processed);
   EXPECT_GE(static_cast<double>(arrays.size()), 0.97 * processed) << "arrays not delivered";
   EXPECT_LE(received, n_sent);
