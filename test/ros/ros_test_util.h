@@ -110,7 +110,10 @@ class Diagnostics {
   void cb(const diagnostic_msgs::DiagnosticArrayConstPtr& msg) {
     {
       std::lock_guard<std::mutex> lock(mutex_);
-      for (const auto& s : msg->status) latest_[s.name] = s;
+      for (const auto& s : msg->status) {
+        latest_[s.name] = s;
+        ++reports_[s.name];
+      }
     }
     cv_.notify_all();
   }
@@ -130,6 +133,24 @@ class Diagnostics {
     return found;
   }
 
+  // As wait_for, but only from the `fresh`-th report of `name` that arrives after the call on:
+  // the newest one held may predate what the caller just did (frames it sent, a clock it moved).
+  diagnostic_msgs::DiagnosticStatus wait_for_new(
+      const std::string& name,
+      const std::function<bool(const diagnostic_msgs::DiagnosticStatus&)>& pred,
+      double timeout = kTimeout, uint64_t fresh = 2) {
+    uint64_t start;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      start = reports_[name];
+    }
+    return wait_for(
+        name, [&](const diagnostic_msgs::DiagnosticStatus& s) {
+          return reports_[name] >= start + fresh && pred(s);  // called with mutex_ held
+        },
+        timeout);
+  }
+
   static std::string value(const diagnostic_msgs::DiagnosticStatus& s, const std::string& key) {
     for (const auto& kv : s.values)
       if (kv.key == key) return kv.value;
@@ -143,6 +164,7 @@ class Diagnostics {
   std::mutex mutex_;
   std::condition_variable cv_;
   std::map<std::string, diagnostic_msgs::DiagnosticStatus> latest_;
+  std::map<std::string, uint64_t> reports_;  // how many reports of each name arrived
   ros::Subscriber sub_;
 };
 

@@ -53,9 +53,10 @@ Counters counters(const DiagnosticStatus& s) {
 
 // Waits for a report in which every frame received has been processed, dropped or rejected,
 // and at least `min_received` arrived.
+// An idle report made after the call (a held one may not count the frames just sent yet).
 DiagnosticStatus wait_idle(Diagnostics& diag, const std::string& status, double min_received,
                            double timeout = kTimeout) {
-  return diag.wait_for(
+  return diag.wait_for_new(
       status,
       [&](const DiagnosticStatus& s) {
         const Counters c = counters(s);
@@ -429,8 +430,13 @@ TEST_F(Fault, BadModelFilesAreFatalWithTheReason) {
     std::remove(path.c_str());
   }
   ::rmdir(dir.c_str());
-  // The manager's working detectors are unaffected.
-  EXPECT_TRUE(faults->z.detect(mono8_msg(128, 160, "cam_z_optical", ros::Time(0))));
+  // The manager's working detectors are unaffected. (A single frame may be lost on the way when
+  // the machine is loaded, roscpp's subscriber queue being 1: up to three are sent.)
+  bool answered = false;
+  for (int i = 0; i < 3 && !answered; ++i) {
+    answered = static_cast<bool>(faults->z.detect(mono8_msg(128, 160, "cam_z_optical", ros::Time(0))));
+  }
+  EXPECT_TRUE(answered);
 }
 
 void send_transform(const ros::Time& stamp, double yaw_deg) {
