@@ -75,7 +75,11 @@ add_library(jfd3_core ${JFD3_CORE_SOURCES})
 target_include_directories(jfd3_core PUBLIC include)
 # Third-party headers are SYSTEM: their warnings (Eigen's AVX code has some) are not ours.
 target_include_directories(jfd3_core SYSTEM PUBLIC ${EIGEN3_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(jfd3_core PUBLIC ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
+# Only the OpenCV modules the engine calls (cv::Mat, cvtColor, resize): imgcodecs and videoio map
+# ~50 MB of shared libraries into every process that links them, the detector's included. Tools
+# and tests that read files link those modules themselves.
+target_link_libraries(jfd3_core PUBLIC opencv_core opencv_imgproc
+                      PRIVATE nlohmann_json::nlohmann_json)
 # Eigen's GEMM takes its packing buffers from the stack up to this many bytes, from the heap
 # above. The kernels tile their products to stay under it (no heap allocation in the frame loop);
 # 512 KiB instead of Eigen's 128 KiB keeps the tiles large enough to be efficient, and is far
@@ -132,6 +136,7 @@ foreach(tool jfd3_detect jfd3_bench)
                                              JFD3_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   target_compile_options(${tool} PRIVATE ${JFD3_WARNINGS})
 endforeach()
+target_link_libraries(jfd3_detect opencv_videoio)  # --video
 install(TARGETS jfd3_core jfd3_detect jfd3_bench
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
@@ -239,7 +244,8 @@ if(CATKIN_ENABLE_TESTING)
   foreach(test_source ${JFD3_ENGINE_TESTS})
     get_filename_component(test_name ${test_source} NAME_WE)
     catkin_add_gtest(${test_name} ${test_source})
-    target_link_libraries(${test_name} jfd3_core gtest_main)
+    # imgcodecs and videoio: the tests that read the fixture frames and the bundled clip.
+    target_link_libraries(${test_name} jfd3_core opencv_imgcodecs opencv_videoio gtest_main)
     target_compile_definitions(${test_name} PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}"
                                                    JFD3_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                    JFD3_DETECT_BIN="$<TARGET_FILE:jfd3_detect>")

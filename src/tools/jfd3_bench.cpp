@@ -210,7 +210,7 @@ int main(int argc, char** argv) {
   if (thread_counts.empty()) thread_counts = {1, 2};
   const fs::path tmp = work_dir.empty()
                            ? fs::temp_directory_path() / ("jfd3_bench_" + std::to_string(getpid()))
-                           : fs::path(work_dir);
+                           : fs::absolute(work_dir);  // the peers run in another directory
   fs::create_directories(tmp);
 
   nlohmann::json report = {{"model", model}, {"runs", runs}, {"warmup", warmup}, {"configs", {}}};

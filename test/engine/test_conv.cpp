@@ -36,7 +36,7 @@ Tensor random_tensor(Shape s, std::mt19937& rng) {
 
 TEST(Conv2d, MatchesReferenceOverSweptShapes) {
   const Case cases[] = {
-      {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},    // stem1-like, im2col
+      {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},    // stem1-like: direct, stride 2
       {16, 8, 2, 1, 1, 1, 12, 9, 0, 0, 1, 1, Act::kReLU},     // stem2a: pad right/bottom
       {2, 2, 3, 1, 1, 1, 15, 14, 1, 1, 1, 1, Act::kNone},     // UNet tiny: direct
       {8, 4, 3, 2, 1, 1, 16, 20, 1, 1, 1, 1, Act::kReLU},     // direct, stride 2
@@ -61,6 +61,18 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {24, 24, 5, 1, 1, 24, 9, 50, 2, 2, 2, 2, Act::kReLU},  // depthwise 5x5 stride 1
       {10, 10, 3, 1, 1, 2, 6, 35, 1, 1, 1, 1, Act::kNone},   // 2 groups of 5 -> 5
       {3, 8, 3, 1, 1, 1, 4, 5, 1, 1, 1, 1, Act::kNone},      // narrower than one vector
+      // The same kernel at stride 2 (it loads 16 floats per 8 outputs and keeps the even ones):
+      // 16- and 8-pixel vectors, tails, borders, both parities of the width and the padding.
+      {3, 16, 3, 2, 1, 1, 9, 61, 1, 1, 1, 1, Act::kReLU},     // stem1: 31 = 1+16+8+6
+      {16, 16, 3, 2, 1, 16, 8, 64, 1, 1, 1, 1, Act::kNone},   // depthwise downsample
+      {4, 6, 2, 2, 1, 1, 6, 50, 0, 0, 0, 0, Act::kNone},      // 2x2 s2, no padding
+      {3, 7, 3, 2, 2, 1, 10, 71, 2, 1, 0, 2, Act::kSiLU},     // dilated, asymmetric, 7 = 4+3
+      {2, 4, 3, 2, 1, 1, 11, 39, 1, 1, 1, 1, Act::kReLU},     // UNet downsample, odd sizes
+      {8, 8, 5, 2, 1, 8, 7, 48, 2, 2, 2, 2, Act::kNone},      // depthwise 5x5 s2
+      // im2col at stride 2: zero columns left and right of the copied ones, rows outside.
+      {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},   // stem3-like
+      {24, 12, 3, 2, 2, 1, 15, 21, 2, 0, 1, 3, Act::kSiLU},   // dilated, asymmetric padding
+      {20, 20, 3, 3, 1, 1, 13, 17, 1, 1, 1, 1, Act::kNone},   // stride 3
       // im2col with several column tiles per thread (k = 144: 910 columns a tile).
       {16, 24, 3, 1, 1, 1, 40, 60, 1, 1, 1, 1, Act::kReLU},
   };

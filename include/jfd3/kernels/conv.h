@@ -70,7 +70,7 @@ class Conv2d {
   Epilogue epi_;
   Algo algo_ = Algo::kIm2colGemm;
   Shape prepared_;
-  bool fast_direct_ = false;  // kDirect/kDepthwise at stride 1: the register-blocked kernel
+  bool fast_direct_ = false;  // kDirect/kDepthwise at stride 1 or 2: the register-blocked kernel
   Tensor packed_;             // its weights (detail::pack_direct_weights)
 };
 

@@ -38,6 +38,14 @@ Geometry geometry(const Shape& in, const ConvWeights& w, const Conv2dParams& p) 
   return g;
 }
 
+// Output columns [j0, j1) whose input column j·stride + off lies inside [0, w) (empty if none).
+inline void columns_inside(const Geometry& g, const Conv2dParams& p, int64_t off, int64_t* j0,
+                           int64_t* j1) {
+  *j0 = off >= 0 ? 0 : (-off + p.stride_w - 1) / p.stride_w;
+  *j1 = g.w - 1 - off < 0 ? 0 : std::min<int64_t>(g.wo, (g.w - 1 - off) / p.stride_w + 1);
+  *j0 = std::min(*j0, std::max(*j1, int64_t{0}));
+}
+
 // Adds w · x[c, i·s − pt + a·d, j·s − pl + b·d] over output row `i` (columns [0, wo)) into out.
 inline void accumulate_row(const float* xc, const Geometry& g, const Conv2dParams& p, int64_t i,
                            int64_t a, int64_t b, float wv, float* out) {
@@ -45,9 +53,8 @@ inline void accumulate_row(const float* xc, const Geometry& g, const Conv2dParam
   if (r < 0 || r >= g.h) return;
   const float* xr = xc + r * g.w;
   const int64_t off = b * p.dilation - p.pad_left;
-  // Output columns j whose input column j·s + off lies in [0, w).
-  int64_t j0 = off >= 0 ? 0 : (-off + p.stride_w - 1) / p.stride_w;
-  int64_t j1 = g.w - 1 - off < 0 ? 0 : std::min<int64_t>(g.wo, (g.w - 1 - off) / p.stride_w + 1);
+  int64_t j0, j1;
+  columns_inside(g, p, off, &j0, &j1);
   if (p.stride_w == 1) {
     for (int64_t j = j0; j < j1; ++j) out[j] += wv * xr[j + off];
   } else {
@@ -90,7 +97,8 @@ void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_
 
 // im2col of output pixels [q0, q1): row (c, a, b) of `col` (row stride q1 − q0) holds
 // x[c, i·s − pt + a·d, j·s − pl + b·d] for each output pixel q = i·wo + j, zero outside the map.
-// Walked one output row at a time so the inner loop has no division.
+// Walked one output row segment at a time: zeros left and right of the columns inside the map
+// and a copy (stride 1) or a strided gather between them, so the inner loops have no branch.
 void im2col_tile(const float* x, int64_t cin, const Geometry& g, const Conv2dParams& p, int64_t q0,
                  int64_t q1, float* col) {
   const int64_t n = q1 - q0;
@@ -99,20 +107,28 @@ void im2col_tile(const float* x, int64_t cin, const Geometry& g, const Conv2dPar
     for (int64_t a = 0; a < g.kh; ++a) {
       for (int64_t b = 0; b < g.kw; ++b) {
         float* dst = col + ((c * g.kh + a) * g.kw + b) * n - q0;
+        const int64_t off = b * p.dilation - p.pad_left;
+        int64_t in0, in1;
+        columns_inside(g, p, off, &in0, &in1);
         for (int64_t q = q0; q < q1;) {
           const int64_t i = q / g.wo, j0 = q % g.wo;
           const int64_t j1 = std::min(g.wo, j0 + (q1 - q));
+          float* seg = dst + q - j0;  // seg[j] is output column j of this row
+          q += j1 - j0;
           const int64_t r = i * p.stride_h - p.pad_top + a * p.dilation;
           if (r < 0 || r >= g.h) {
-            std::fill(dst + q, dst + q + (j1 - j0), 0.0f);
-            q += j1 - j0;
+            std::fill(seg + j0, seg + j1, 0.0f);
             continue;
           }
-          const float* xr = xc + r * g.w;
-          for (int64_t j = j0; j < j1; ++j, ++q) {
-            const int64_t s = j * p.stride_w - p.pad_left + b * p.dilation;
-            dst[q] = (s >= 0 && s < g.w) ? xr[s] : 0.0f;
+          const float* xr = xc + r * g.w + off;
+          const int64_t l = std::clamp(in0, j0, j1), u = std::clamp(in1, l, j1);
+          std::fill(seg + j0, seg + l, 0.0f);
+          if (p.stride_w == 1) {
+            std::copy(xr + l, xr + u, seg + l);
+          } else {
+            for (int64_t j = l; j < u; ++j) seg[j] = xr[j * p.stride_w];
           }
+          std::fill(seg + u, seg + j1, 0.0f);
         }
       }
     }
@@ -182,9 +198,9 @@ void Conv2d::prepare(const Shape& in) {
   } else {
     algo_ = Algo::kIm2colGemm;
   }
-  // The register-blocked kernel covers stride 1; strided direct convs keep the row loop.
+  // The register-blocked kernel covers strides 1 and 2; other strides keep the row loop.
   fast_direct_ =
-      (algo_ == Algo::kDirect || algo_ == Algo::kDepthwise) && p_.stride_h == 1 && p_.stride_w == 1;
+      (algo_ == Algo::kDirect || algo_ == Algo::kDepthwise) && detail::supports_direct(p_);
   if (fast_direct_ && packed_.data() == nullptr) {
     packed_ = detail::pack_direct_weights(w_.weight, p_.groups);
   }
@@ -209,7 +225,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
     case Algo::kDepthwise:
     case Algo::kDirect: {
       if (fast_direct_) {
-        detail::conv2d_direct_s1(x, w_.weight, packed_, bias, p_, epi_, y, pool);
+        detail::conv2d_direct(x, w_.weight, packed_, bias, p_, epi_, y, pool);
         return;
       }
       // One task per (output channel, output row): accumulate every tap into the row, then the

@@ -18,25 +18,38 @@ inline V8 load8(const float* p) {
 }
 inline void store8(float* p, V8 v) { std::memcpy(p, &v, sizeof v); }
 
+// The 8 even-indexed floats of p[0..16): the inputs of 8 adjacent output pixels at stride 2.
+inline V8 load8_even(const float* p) {
+  typedef int I8 __attribute__((vector_size(32)));
+  return __builtin_shuffle(load8(p), load8(p + 8), I8{0, 2, 4, 6, 8, 10, 12, 14});
+}
+
+// Input column of output column j is j·S − pl + b·d (S the stride, both directions).
+template <int S>
+inline V8 load_taps(const float* p) {
+  static_assert(S == 1 || S == 2, "strides 1 and 2 only");
+  return S == 1 ? load8(p) : load8_even(p);
+}
+
 struct Dims {
   int64_t cin_g, h, w, kh, kw, ho, wo;
   int64_t pt, pl, d;
 };
 
 // One output pixel of the block, with bounds checks (the border columns and the tail).
-template <int B>
+template <int B, int S>
 inline void pixel(const float* x, const float* wk, const Dims& g, int64_t i, int64_t j,
                   float* const* out) {
   float acc[B];
   for (int o = 0; o < B; ++o) acc[o] = 0.0f;
   for (int64_t c = 0; c < g.cin_g; ++c) {
     for (int64_t a = 0; a < g.kh; ++a) {
-      const int64_t r = i - g.pt + a * g.d;
+      const int64_t r = i * S - g.pt + a * g.d;
       if (r < 0 || r >= g.h) continue;
       const float* xr = x + (c * g.h + r) * g.w;
       const float* wr = wk + (c * g.kh + a) * g.kw * B;
       for (int64_t b = 0; b < g.kw; ++b) {
-        const int64_t s = j - g.pl + b * g.d;
+        const int64_t s = j * S - g.pl + b * g.d;
         if (s < 0 || s >= g.w) continue;
         for (int o = 0; o < B; ++o) acc[o] += wr[b * B + o] * xr[s];
       }
@@ -46,7 +59,7 @@ inline void pixel(const float* x, const float* wk, const Dims& g, int64_t i, int
 }
 
 // N vectors of 8 output pixels starting at column j, all taps inside the map's columns.
-template <int B, int N>
+template <int B, int N, int S>
 inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, int64_t j,
                     float* const* out) {
   V8 acc[B][N];
@@ -55,13 +68,13 @@ inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, i
   }
   for (int64_t c = 0; c < g.cin_g; ++c) {
     for (int64_t a = 0; a < g.kh; ++a) {
-      const int64_t r = i - g.pt + a * g.d;
+      const int64_t r = i * S - g.pt + a * g.d;
       if (r < 0 || r >= g.h) continue;
-      const float* xr = x + (c * g.h + r) * g.w + j - g.pl;
+      const float* xr = x + (c * g.h + r) * g.w + j * S - g.pl;
       const float* wr = wk + (c * g.kh + a) * g.kw * B;
       for (int64_t b = 0; b < g.kw; ++b) {
         V8 xv[N];
-        for (int n = 0; n < N; ++n) xv[n] = load8(xr + b * g.d + 8 * n);
+        for (int n = 0; n < N; ++n) xv[n] = load_taps<S>(xr + b * g.d + 8 * S * n);
         for (int o = 0; o < B; ++o) {
           const float wv = wr[b * B + o];
           for (int n = 0; n < N; ++n) acc[o][n] += wv * xv[n];
@@ -75,16 +88,33 @@ inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, i
 }
 
 // Output row i of a block of B output channels (rows out[0..B)).
-template <int B>
+template <int B, int S>
 void block_row(const float* x, const float* wk, const Dims& g, int64_t i, float* const* out) {
-  // Columns whose every tap lies inside [0, w): j − pl ≥ 0 and j − pl + (kw−1)·d ≤ w − 1.
-  const int64_t jl = std::min(g.pl, g.wo);
-  const int64_t jr = std::max(jl, std::min(g.wo, g.w + g.pl - (g.kw - 1) * g.d));
-  for (int64_t j = 0; j < jl; ++j) pixel<B>(x, wk, g, i, j, out);
+  // Vectors of output columns [j, je) whose loads all lie inside the row [0, w): the first input
+  // j·S − pl ≥ 0, and the last one loaded, (je − 1)·S + S − 1 − pl + (kw−1)·d, ≤ w − 1 (at stride
+  // 2 the odd float after the last tap is loaded too), i.e. je·S − pl + (kw−1)·d ≤ w.
+  const int64_t jl = std::min((g.pl + S - 1) / S, g.wo);
+  const int64_t jr = std::max(jl, std::min(g.wo, (g.w + g.pl - (g.kw - 1) * g.d) / S));
+  for (int64_t j = 0; j < jl; ++j) pixel<B, S>(x, wk, g, i, j, out);
   int64_t j = jl;
-  for (; j + 16 <= jr; j += 16) vectors<B, 2>(x, wk, g, i, j, out);
-  for (; j + 8 <= jr; j += 8) vectors<B, 1>(x, wk, g, i, j, out);
-  for (; j < g.wo; ++j) pixel<B>(x, wk, g, i, j, out);
+  for (; j + 16 <= jr; j += 16) vectors<B, 2, S>(x, wk, g, i, j, out);
+  for (; j + 8 <= jr; j += 8) vectors<B, 1, S>(x, wk, g, i, j, out);
+  for (; j < g.wo; ++j) pixel<B, S>(x, wk, g, i, j, out);
+}
+
+template <int S>
+void block_row_n(int nb, const float* x, const float* wk, const Dims& g, int64_t i,
+                 float* const* out) {
+  switch (nb) {
+    case 4:
+      return block_row<4, S>(x, wk, g, i, out);
+    case 3:
+      return block_row<3, S>(x, wk, g, i, out);
+    case 2:
+      return block_row<2, S>(x, wk, g, i, out);
+    default:
+      return block_row<1, S>(x, wk, g, i, out);
+  }
 }
 
 // The bias is added after the taps, as the reference and the previous loop did: starting the sum
@@ -119,7 +149,7 @@ Tensor pack_direct_weights(const Tensor& weight, int groups) {
   return packed;
 }
 
-void conv2d_direct_s1(ConstTensorView x, const Tensor& weight, const Tensor& packed,
+void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed,
                       const float* bias, const Conv2dParams& p, const Epilogue& epi, TensorView y,
                       ThreadPool& pool) {
   Dims g;
@@ -151,19 +181,10 @@ void conv2d_direct_s1(ConstTensorView x, const Tensor& weight, const Tensor& pac
           float* out[kDirectBlock];
           for (int o = 0; o < nb; ++o) out[o] = y.data() + (o_first + o) * hw + i * g.wo;
           const float* bb = bias + o_first;
-          switch (nb) {
-            case 4:
-              block_row<4>(xg, wk, g, i, out);
-              break;
-            case 3:
-              block_row<3>(xg, wk, g, i, out);
-              break;
-            case 2:
-              block_row<2>(xg, wk, g, i, out);
-              break;
-            default:
-              block_row<1>(xg, wk, g, i, out);
-              break;
+          if (p.stride_h == 2) {
+            block_row_n<2>(nb, xg, wk, g, i, out);
+          } else {
+            block_row_n<1>(nb, xg, wk, g, i, out);
           }
           for (int o = 0; o < nb; ++o) finish_row(epi, bb[o], out[o], g.wo);
         }
