@@ -11,6 +11,10 @@
 # NODELET_FATAL with the path and the reason, an ERROR diagnostic, and no topics.
 model: ""
 threads: 0                   # [0, 256] engine threads; 0 = all hardware threads
+# precision: the convs' GEMMs in fp32, or bf16 on CPUs with AVX512-BF16 (~1.3x faster frames,
+# AP50 within 0.005 on the blurred benchmark: docs/performance.md); bf16 on a CPU without it is
+# refused with a warning and fp32 is used.
+precision: fp32
 score_threshold: 0.5         # [0, 1] detections scoring below are dropped (runtime)
 max_detections: 100          # [1, 300] per frame, best first (runtime)
 # 16-bit (mono16/16UC1) frames are stretched between these percentiles of their pixels before

@@ -19,6 +19,7 @@
 #include "jfd3/tensor.h"
 #include "jfd3/thread_pool.h"
 #include "jfd3/trace.h"
+#include "jfd3/weights.h"
 
 namespace jfd3 {
 
@@ -48,7 +49,8 @@ class Jfd3Model {
  public:
   // Throws jfd3::Error naming the file and the first problem (missing file, truncated, wrong
   // format or architecture, a missing or mis-shaped tensor, NaN weights).
-  static Jfd3Model load(const std::string& path);
+  // `precision`: of the convs' GEMMs (weights.h); kBfloat16 throws on a CPU without AVX512-BF16.
+  static Jfd3Model load(const std::string& path, Precision precision = Precision::kFloat32);
 
   Jfd3Model();
   ~Jfd3Model();

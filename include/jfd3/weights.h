@@ -16,13 +16,26 @@ namespace jfd3 {
 
 constexpr float kBatchNormEps = 1e-5f;  // every nn.BatchNorm2d of the model (spec §0)
 
+// How Conv2d multiplies in its GEMMs (the 1×1 and im2col convs, ~80 % of the model's MACs).
+// kBfloat16 rounds their weights and inputs to bfloat16 and sums in float32 (CPUs with
+// AVX512-BF16 only); every other op stays float32. A property of the loaded weights, so that a
+// model is built for one precision without each module passing it on.
+enum class Precision { kFloat32, kBfloat16 };
+const char* precision_name(Precision p);                      // "fp32", "bf16"
+bool parse_precision(const std::string& name, Precision* p);  // false for an unknown name
+bool precision_supported(Precision p);                        // by this CPU
+
 class Weights {
  public:
-  Weights(const SafetensorsFile& file, std::string prefix = "")
-      : file_(&file), prefix_(std::move(prefix)) {}
+  Weights(const SafetensorsFile& file, std::string prefix = "",
+          Precision precision = Precision::kFloat32)
+      : file_(&file), prefix_(std::move(prefix)), precision_(precision) {}
 
   // The weights under "<prefix><name>.".
-  Weights sub(const std::string& name) const { return Weights(*file_, key(name) + "."); }
+  Weights sub(const std::string& name) const {
+    return Weights(*file_, key(name) + ".", precision_);
+  }
+  Precision precision() const { return precision_; }
   std::string key(const std::string& name) const { return prefix_ + name; }
   const std::string& prefix() const { return prefix_; }
   bool has(const std::string& name) const { return file_->contains(key(name)); }
@@ -37,12 +50,14 @@ class Weights {
  private:
   const SafetensorsFile* file_;
   std::string prefix_;
+  Precision precision_;
 };
 
 // A convolution's weight [Cout, Cin/g, kh, kw] and bias [Cout] after folding.
 struct ConvWeights {
   Tensor weight;
   Tensor bias;  // always present after folding (zeros for a bias-free conv)
+  Precision precision = Precision::kFloat32;  // of the GEMM, if Conv2d picks one (load_conv: w's)
 };
 
 // Reads conv `<conv_name>.weight` (+ `.bias` if present) and folds BatchNorm `<bn_name>`

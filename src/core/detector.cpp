@@ -19,7 +19,7 @@ double ms_since(Clock::time_point t0) {
 Detector::Detector(const DetectorOptions& options)
     : options_(options),
       pool_(options.threads),
-      model_(Jfd3Model::load(options.model_path)),
+      model_(Jfd3Model::load(options.model_path, options.precision)),
       pre_(options.preprocess) {
   raw_.reserve(300);
 }

@@ -119,7 +119,11 @@ Jfd3Model::~Jfd3Model() = default;
 Jfd3Model::Jfd3Model(Jfd3Model&&) noexcept = default;
 Jfd3Model& Jfd3Model::operator=(Jfd3Model&&) noexcept = default;
 
-Jfd3Model Jfd3Model::load(const std::string& path) {
+Jfd3Model Jfd3Model::load(const std::string& path, Precision precision) {
+  if (!precision_supported(precision)) {
+    throw Error("Jfd3Model", std::string("precision ") + precision_name(precision) +
+                                 " needs a CPU with AVX512-BF16, and this one has none (use fp32)");
+  }
   const SafetensorsFile file = SafetensorsFile::load(path);
   Jfd3Model model;
   Impl& m = *model.impl_;
@@ -130,7 +134,7 @@ Jfd3Model Jfd3Model::load(const std::string& path) {
   file.require("encoder.input_proj.0.conv.weight", {128, 512, 1, 1});
   file.require("encoder.input_proj.1.conv.weight", {128, 1024, 1, 1});
   file.require("decoder.dec_score_head.2.weight", {m.info.num_classes, 128});
-  const Weights root(file);
+  const Weights root(file, "", precision);
   if (m.use_fdd) m.fdd.load(root.sub("deblur"));
   m.stem.load(root.sub("backbone.stem"));
   if (m.use_guide) m.fsgm.load(root.sub("backbone"));

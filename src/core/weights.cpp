@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "jfd3/error.h"
+#include "kernels/gemm_bf16.h"
 
 namespace jfd3 {
 
@@ -45,9 +46,25 @@ void fold_batchnorm(const Weights& bn, ConvWeights* conv) {
   }
 }
 
+const char* precision_name(Precision p) { return p == Precision::kBfloat16 ? "bf16" : "fp32"; }
+
+bool parse_precision(const std::string& name, Precision* p) {
+  if (name == "fp32") {
+    *p = Precision::kFloat32;
+  } else if (name == "bf16") {
+    *p = Precision::kBfloat16;
+  } else {
+    return false;
+  }
+  return true;
+}
+
+bool precision_supported(Precision p) { return p == Precision::kFloat32 || detail::cpu_has_bf16(); }
+
 ConvWeights load_conv(const Weights& w, const std::string& conv_name,
                       const std::vector<int64_t>& shape, const std::string& bn_name) {
   ConvWeights out;
+  out.precision = w.precision();
   const Weights conv = w.sub(conv_name);
   out.weight = conv.get("weight", shape);
   if (conv.has("bias")) {

@@ -253,10 +253,11 @@ void DetectorNodelet::onInit() {
   std::string classes;
   for (const auto& c : info.class_names) classes += (classes.empty() ? "" : ", ") + c;
   NODELET_INFO(
-      "model %s: arch %s, %ld classes (%s), trained at %ldx%ld, %ld parameters, %d threads",
+      "model %s: arch %s, %ld classes (%s), trained at %ldx%ld, %ld parameters, %d threads, %s",
       info.path.c_str(), info.arch.c_str(), static_cast<long>(info.num_classes), classes.c_str(),
       static_cast<long>(info.input_w), static_cast<long>(info.input_h),
-      static_cast<long>(info.num_parameters), detector_->threads());
+      static_cast<long>(info.num_parameters), detector_->threads(),
+      jfd3::precision_name(detector_->options().precision));
 
   if (!params_.target_frame.empty()) {
     tf_buffer_.reset(new tf2_ros::Buffer());
@@ -306,6 +307,7 @@ void DetectorNodelet::read_params() {
   DetectorParams& p = params_;
   read_param(pnh_, "model", p.model, problems);
   read_param(pnh_, "threads", p.threads, problems);
+  read_param(pnh_, "precision", p.precision, problems);
   read_param(pnh_, "score_threshold", p.score_threshold, problems);
   read_param(pnh_, "max_detections", p.max_detections, problems);
   read_param(pnh_, "stretch_low_percent", p.stretch_low_percent, problems);
@@ -785,6 +787,7 @@ void DetectorNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat
             static_cast<long>(info.input_h));
   stat.add("model parameters", info.num_parameters);
   stat.add("threads", detector_->threads());
+  stat.add("precision", jfd3::precision_name(detector_->options().precision));
   {
     boost::recursive_mutex::scoped_lock lock(config_mutex_);
     stat.add("score threshold", runtime_.score_threshold);

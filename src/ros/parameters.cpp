@@ -55,6 +55,17 @@ std::vector<std::string> validate(DetectorParams& p) {
   const DetectorParams d;
   std::vector<std::string> problems;
   check_range("threads", p.threads, 0, 256, d.threads, problems);
+  jfd3::Precision precision;
+  if (!jfd3::parse_precision(p.precision, &precision)) {
+    problems.push_back("precision = '" + p.precision + "' is not one of fp32, bf16; using " +
+                       d.precision);
+    p.precision = d.precision;
+  } else if (!jfd3::precision_supported(precision)) {
+    problems.push_back("precision = " + p.precision +
+                       " needs a CPU with AVX512-BF16, and this one has none; using " +
+                       d.precision);
+    p.precision = d.precision;
+  }
   check_runtime_fields(p, d, problems);
   if (p.input_size_policy != "stretch" && p.input_size_policy != "letterbox" &&
       p.input_size_policy != "native") {
@@ -94,6 +105,7 @@ std::string describe(const DetectorParams& p) {
   std::ostringstream s;
   s << "  model = " << p.model << "\n"
     << "  threads = " << p.threads << (p.threads == 0 ? " (all hardware threads)" : "") << "\n"
+    << "  precision = " << p.precision << "\n"
     << "  score_threshold = " << p.score_threshold << "\n"
     << "  max_detections = " << p.max_detections << "\n"
     << "  stretch_low_percent = " << p.stretch_low_percent << "\n"
@@ -135,6 +147,7 @@ jfd3::DetectorOptions to_detector_options(const DetectorParams& p) {
   jfd3::DetectorOptions o;
   o.model_path = p.model;
   o.threads = p.threads;
+  if (!jfd3::parse_precision(p.precision, &o.precision)) o.precision = jfd3::Precision::kFloat32;
   o.score_threshold = static_cast<float>(p.score_threshold);
   o.max_detections = p.max_detections;
   o.preprocess = to_preprocess_options(p);

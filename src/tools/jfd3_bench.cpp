@@ -2,8 +2,11 @@
 // ONNX Runtime CPU on the same weights and input, in one run (this machine is noisy: compare
 // ratios measured together, never numbers from different runs).
 //
-//   jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--runs N] [--warmup N]
-//              [--json OUT] [--no-peers] [--work-dir DIR]
+//   jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--precision fp32|bf16]...
+//              [--runs N] [--warmup N] [--json OUT] [--no-peers] [--work-dir DIR]
+//
+// Each precision gets its own rows; the peers (float32) are timed once per size and thread
+// count, and every precision's ratios are taken against those same timings.
 //
 // --work-dir keeps the peers' input tensors and the ONNX exports in DIR and reuses an export found
 // there (exporting takes longer than timing; a later run in a quiet window then only times).
@@ -22,8 +25,10 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <memory>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -42,9 +47,10 @@ using jfd3::data::UsageError;
 namespace {
 
 const char* kUsage =
-    "usage: jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--runs N] [--warmup N]\n"
-    "                  [--json OUT] [--no-peers] [--rss-only] [--work-dir DIR]\n"
-    "defaults: sizes 512x640 and 640x640, threads 1 and 2, 30 runs after 3 warm-up runs.\n"
+    "usage: jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--precision fp32|bf16]...\n"
+    "                  [--runs N] [--warmup N] [--json OUT] [--no-peers] [--rss-only]\n"
+    "                  [--work-dir DIR]\n"
+    "defaults: sizes 512x640 and 640x640, threads 1 and 2, fp32, 30 runs after 3 warm-up runs.\n"
     "Peers (PyTorch via /usr/bin/python3, ONNX Runtime via node + scripts/install_ort.sh) run on\n"
     "the same weights and the same input tensor. --rss-only (one --size, one --threads) runs\n"
     "the detector alone and prints its peak RSS as JSON (what the table's RSS column runs).\n";
@@ -102,10 +108,12 @@ cv::Mat bench_frame(const cv::Mat& sample, int h, int w) {
 }
 
 // The --rss-only child: the detector process at one size, nothing else.
-int rss_only(const std::string& model, const cv::Mat& sample, int h, int w, int threads, int runs) {
+int rss_only(const std::string& model, const cv::Mat& sample, int h, int w, int threads,
+             jfd3::Precision precision, int runs) {
   jfd3::DetectorOptions opt;
   opt.model_path = model;
   opt.threads = threads;
+  opt.precision = precision;
   jfd3::Detector det(opt);
   const cv::Mat frame = bench_frame(sample, h, w);
   jfd3::DetectionResult r;
@@ -124,18 +132,20 @@ void print_scaling(nlohmann::json& report) {
   for (const auto& a : cfgs) {
     if (a["threads"] != 1) continue;
     for (const auto& b : cfgs) {
-      if (b["threads"] != 2 || b["size"] != a["size"]) continue;
+      if (b["threads"] != 2 || b["size"] != a["size"] || b["precision"] != a["precision"]) continue;
       const double s = a["jfd3_median_ms"].get<double>() / b["jfd3_median_ms"].get<double>();
-      std::printf("threads 1->2 at %dx%d: %.2fx\n", a["size"][0].get<int>(),
-                  a["size"][1].get<int>(), s);
-      report["speedup_1_to_2"][std::to_string(a["size"][0].get<int>()) + "x" +
-                               std::to_string(a["size"][1].get<int>())] = s;
+      const std::string prec = a["precision"];
+      std::printf("threads 1->2 at %dx%d, %s: %.2fx\n", a["size"][0].get<int>(),
+                  a["size"][1].get<int>(), prec.c_str(), s);
+      report["speedup_1_to_2"][prec][std::to_string(a["size"][0].get<int>()) + "x" +
+                                     std::to_string(a["size"][1].get<int>())] = s;
     }
   }
   for (const auto& c : cfgs) {
     const double mp = c["size"][0].get<double>() * c["size"][1].get<double>() / 1e6;
-    std::printf("%dx%d, %d thr: %.1f ms per megapixel\n", c["size"][0].get<int>(),
-                c["size"][1].get<int>(), c["threads"].get<int>(),
+    const std::string prec = c["precision"];
+    std::printf("%dx%d, %d thr, %s: %.1f ms per megapixel\n", c["size"][0].get<int>(),
+                c["size"][1].get<int>(), c["threads"].get<int>(), prec.c_str(),
                 c["jfd3_median_ms"].get<double>() / mp);
   }
 }
@@ -146,6 +156,7 @@ int main(int argc, char** argv) {
   std::string model = JFD3_DEFAULT_MODEL, json_out, work_dir;
   std::vector<std::pair<int, int>> sizes;
   std::vector<int> thread_counts;
+  std::vector<jfd3::Precision> precisions;
   int runs = 30, warmup = 3;
   bool peers = true, rss_child = false;
   try {
@@ -168,7 +179,13 @@ int main(int argc, char** argv) {
         rss_child = true;
       else if (a == "--work-dir")
         work_dir = args.value(a);
-      else if (a == "--size") {
+      else if (a == "--precision") {
+        jfd3::Precision p;
+        const std::string v = args.value(a);
+        if (!jfd3::parse_precision(v, &p))
+          throw UsageError{"--precision: fp32 or bf16, got '" + v + "'"};
+        precisions.push_back(p);
+      } else if (a == "--size") {
         const std::string v = args.value(a);
         int h = 0, w = 0;
         if (std::sscanf(v.c_str(), "%dx%d", &h, &w) != 2 || h <= 0 || w <= 0 || h % 32 || w % 32) {
@@ -183,9 +200,11 @@ int main(int argc, char** argv) {
       }
     }
     if (runs < 1 || warmup < 0) throw UsageError{"--runs >= 1, --warmup >= 0"};
-    if (rss_child && (sizes.size() != 1 || thread_counts.size() != 1)) {
-      throw UsageError{"--rss-only takes exactly one --size and one --threads"};
+    if (rss_child && (sizes.size() != 1 || thread_counts.size() != 1 || precisions.size() > 1)) {
+      throw UsageError{
+          "--rss-only takes exactly one --size and one --threads, at most one --precision"};
     }
+    if (precisions.empty()) precisions = {jfd3::Precision::kFloat32};
   } catch (const UsageError& e) {
     std::cerr << "jfd3_bench: " << e.message << "\n" << kUsage;
     return 2;
@@ -200,7 +219,7 @@ int main(int argc, char** argv) {
   if (rss_child) {
     try {
       return rss_only(model, sample, sizes[0].first, sizes[0].second, thread_counts[0],
-                      std::max(runs, 1));
+                      precisions[0], std::max(runs, 1));
     } catch (const jfd3::Error& e) {
       std::cerr << "jfd3_bench: " << e.what() << "\n";
       return 1;
@@ -222,121 +241,135 @@ int main(int argc, char** argv) {
                 return s;
               }()
                   .c_str());
-  std::printf("%-9s %3s | %7s %7s %7s %7s %7s %7s %7s | %8s %8s | %8s %8s | %6s %6s | %6s\n",
-              "size", "thr", "pre", "fdd", "stem+g", "backbn", "enc", "dec", "post", "jfd3 med",
-              "min", "ort med", "torch", "/ort", "/torch", "RSS MB");
+  std::printf("%-9s %3s %4s | %7s %7s %7s %7s %7s %7s %7s | %8s %8s | %8s %8s | %6s %6s | %6s\n",
+              "size", "thr", "prec", "pre", "fdd", "stem+g", "backbn", "enc", "dec", "post",
+              "jfd3 med", "min", "ort med", "torch", "/ort", "/torch", "RSS MB");
+  // The peers' timings per (threads, size), measured with the first precision and reused.
+  std::map<std::string, std::pair<double, double>> peer_ms;  // ort, torch
   try {
     for (int threads : thread_counts) {
-      jfd3::DetectorOptions opt;
-      opt.model_path = model;
-      opt.threads = threads;
-      jfd3::Detector det(opt);
-      for (const auto& [h, w] : sizes) {
-        const cv::Mat frame = bench_frame(sample, h, w);
-        jfd3::DetectionResult r;
-        std::vector<double> total, st[7];
-        for (int i = 0; i < warmup + runs; ++i) {
-          const auto t0 = std::chrono::steady_clock::now();
-          det.detect(frame, r);
-          const double ms =
-              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
-                  .count();
-          if (i < warmup) continue;
-          total.push_back(ms);
-          const jfd3::StageTimes& t = r.times;
-          const double v[7] = {t.preprocess, t.fdd,     t.stem_fsgm,  t.backbone,
-                               t.encoder,    t.decoder, t.postprocess};
-          for (int k = 0; k < 7; ++k) st[k].push_back(v[k]);
-        }
-        const Stats e2e = stats(total);
-        nlohmann::json cfg = {{"size", {h, w}},
-                              {"threads", threads},
-                              {"jfd3_median_ms", e2e.median},
-                              {"jfd3_min_ms", e2e.min}};
-        const char* names[7] = {"preprocess", "fdd",     "stem_fsgm",  "backbone",
-                                "encoder",    "decoder", "postprocess"};
-        double med[7];
-        for (int k = 0; k < 7; ++k) {
-          med[k] = stats(st[k]).median;
-          cfg["stages_median_ms"][names[k]] = med[k];
-        }
-        cfg["fps"] = 1000.0 / e2e.median;
-        cfg["top_scores"] = nlohmann::json::array();
-        for (std::size_t k = 0; k < std::min<std::size_t>(5, r.detections.size()); ++k) {
-          cfg["top_scores"].push_back(r.detections[k].score);
-        }
-        double ort = 0, torch = 0;
-        if (peers) {
-          // The exact model input the engine saw, for both peers.
-          jfd3::Preprocessor pre;
-          jfd3::Tensor x;
-          pre.run(frame, x);
-          const fs::path in = tmp / ("in_" + std::to_string(h) + "x" + std::to_string(w) + ".f32");
-          std::ofstream(in, std::ios::binary)
-              .write(reinterpret_cast<const char*>(x.data()), x.numel() * sizeof(float));
-          const fs::path onnx =
-              tmp / ("model_" + std::to_string(h) + "x" + std::to_string(w) + ".onnx");
-          const std::string size = std::to_string(h) + "x" + std::to_string(w);
-          const nlohmann::json t = run_json(
-              // Debian's torch calls OpenBLAS (pthreads) for Linear/matmul, which would otherwise
-              // use every core whatever torch.set_num_threads says.
-              "cd " + shell_quote(src + "/training") + " && OPENBLAS_NUM_THREADS=" +
-              std::to_string(threads) + " OMP_NUM_THREADS=" + std::to_string(threads) +
-              " /usr/bin/python3 -m jfd3.bench_torch --model " +
-              shell_quote(fs::absolute(model).string()) + " --size " + size + " --threads " +
-              std::to_string(threads) + " --runs " + std::to_string(runs) + " --warmup " +
-              std::to_string(warmup) + " --input " + shell_quote(in.string()) +
-              (fs::exists(onnx) ? "" : " --onnx " + shell_quote(onnx.string())) + " 2>/dev/null");
-          if (!t.is_null()) {
-            torch = t["median_ms"].get<double>();
-            cfg["torch_median_ms"] = torch;
-            cfg["torch_min_ms"] = t["min_ms"];
-            cfg["torch_top_scores"] = t["scores"];
-            report["params"] = t["params"];
-            report["gflops"][size] = 2.0 * t["gmacs"].get<double>();
+      for (const jfd3::Precision precision : precisions) {
+        jfd3::DetectorOptions opt;
+        opt.model_path = model;
+        opt.threads = threads;
+        opt.precision = precision;
+        jfd3::Detector det(opt);
+        const std::string prec = jfd3::precision_name(precision);
+        for (const auto& [h, w] : sizes) {
+          const std::string config_key =
+              std::to_string(threads) + "/" + std::to_string(h) + "x" + std::to_string(w);
+          const cv::Mat frame = bench_frame(sample, h, w);
+          jfd3::DetectionResult r;
+          std::vector<double> total, st[7];
+          for (int i = 0; i < warmup + runs; ++i) {
+            const auto t0 = std::chrono::steady_clock::now();
+            det.detect(frame, r);
+            const double ms =
+                std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                    .count();
+            if (i < warmup) continue;
+            total.push_back(ms);
+            const jfd3::StageTimes& t = r.times;
+            const double v[7] = {t.preprocess, t.fdd,     t.stem_fsgm,  t.backbone,
+                                 t.encoder,    t.decoder, t.postprocess};
+            for (int k = 0; k < 7; ++k) st[k].push_back(v[k]);
           }
-          if (fs::exists(onnx)) {
-            const nlohmann::json o = run_json(
-                "node " + shell_quote(src + "/scripts/ort_bench.js") + " " +
-                shell_quote(onnx.string()) + " " + std::to_string(h) + " " + std::to_string(w) +
-                " " + std::to_string(threads) + " " + std::to_string(runs) + " " +
-                std::to_string(warmup) + " " + shell_quote(in.string()));
-            if (!o.is_null()) {
-              ort = o["median_ms"].get<double>();
-              cfg["ort_median_ms"] = ort;
-              cfg["ort_min_ms"] = o["min_ms"];
-              cfg["ort_top_scores"] = o["scores"];
+          const Stats e2e = stats(total);
+          nlohmann::json cfg = {{"size", {h, w}},
+                                {"threads", threads},
+                                {"precision", prec},
+                                {"jfd3_median_ms", e2e.median},
+                                {"jfd3_min_ms", e2e.min}};
+          const char* names[7] = {"preprocess", "fdd",     "stem_fsgm",  "backbone",
+                                  "encoder",    "decoder", "postprocess"};
+          double med[7];
+          for (int k = 0; k < 7; ++k) {
+            med[k] = stats(st[k]).median;
+            cfg["stages_median_ms"][names[k]] = med[k];
+          }
+          cfg["fps"] = 1000.0 / e2e.median;
+          cfg["top_scores"] = nlohmann::json::array();
+          for (std::size_t k = 0; k < std::min<std::size_t>(5, r.detections.size()); ++k) {
+            cfg["top_scores"].push_back(r.detections[k].score);
+          }
+          double ort = 0, torch = 0;
+          if (peers && peer_ms.count(config_key)) {
+            std::tie(ort, torch) = peer_ms[config_key];
+          } else if (peers) {
+            // The exact model input the engine saw, for both peers.
+            jfd3::Preprocessor pre;
+            jfd3::Tensor x;
+            pre.run(frame, x);
+            const fs::path in =
+                tmp / ("in_" + std::to_string(h) + "x" + std::to_string(w) + ".f32");
+            std::ofstream(in, std::ios::binary)
+                .write(reinterpret_cast<const char*>(x.data()), x.numel() * sizeof(float));
+            const fs::path onnx =
+                tmp / ("model_" + std::to_string(h) + "x" + std::to_string(w) + ".onnx");
+            const std::string size = std::to_string(h) + "x" + std::to_string(w);
+            const nlohmann::json t = run_json(
+                // Debian's torch calls OpenBLAS (pthreads) for Linear/matmul, which would otherwise
+                // use every core whatever torch.set_num_threads says.
+                "cd " + shell_quote(src + "/training") + " && OPENBLAS_NUM_THREADS=" +
+                std::to_string(threads) + " OMP_NUM_THREADS=" + std::to_string(threads) +
+                " /usr/bin/python3 -m jfd3.bench_torch --model " +
+                shell_quote(fs::absolute(model).string()) + " --size " + size + " --threads " +
+                std::to_string(threads) + " --runs " + std::to_string(runs) + " --warmup " +
+                std::to_string(warmup) + " --input " + shell_quote(in.string()) +
+                (fs::exists(onnx) ? "" : " --onnx " + shell_quote(onnx.string())) + " 2>/dev/null");
+            if (!t.is_null()) {
+              torch = t["median_ms"].get<double>();
+              cfg["torch_median_ms"] = torch;
+              cfg["torch_min_ms"] = t["min_ms"];
+              cfg["torch_top_scores"] = t["scores"];
+              report["params"] = t["params"];
+              report["gflops"][size] = 2.0 * t["gmacs"].get<double>();
             }
+            if (fs::exists(onnx)) {
+              const nlohmann::json o = run_json(
+                  "node " + shell_quote(src + "/scripts/ort_bench.js") + " " +
+                  shell_quote(onnx.string()) + " " + std::to_string(h) + " " + std::to_string(w) +
+                  " " + std::to_string(threads) + " " + std::to_string(runs) + " " +
+                  std::to_string(warmup) + " " + shell_quote(in.string()));
+              if (!o.is_null()) {
+                ort = o["median_ms"].get<double>();
+                cfg["ort_median_ms"] = ort;
+                cfg["ort_min_ms"] = o["min_ms"];
+                cfg["ort_top_scores"] = o["scores"];
+              }
+            }
+            peer_ms[config_key] = {ort, torch};
           }
           if (ort > 0) cfg["ratio_vs_ort"] = e2e.median / ort;
           if (torch > 0) cfg["ratio_vs_torch"] = e2e.median / torch;
-        }
-        // Peak RSS of a detector-only process at this size (see the file comment).
-        double rss = 0;
-        {
-          const nlohmann::json m = run_json(
-              shell_quote(fs::read_symlink("/proc/self/exe").string()) + " --rss-only --model " +
-              shell_quote(model) + " --size " + std::to_string(h) + "x" + std::to_string(w) +
-              " --threads " + std::to_string(threads) + " --runs 3");
-          if (!m.is_null()) {
-            rss = m["peak_rss_mb"].get<double>();
-            cfg["peak_rss_mb"] = rss;
+          // Peak RSS of a detector-only process at this size (see the file comment).
+          double rss = 0;
+          {
+            const nlohmann::json m = run_json(
+                shell_quote(fs::read_symlink("/proc/self/exe").string()) + " --rss-only --model " +
+                shell_quote(model) + " --size " + std::to_string(h) + "x" + std::to_string(w) +
+                " --threads " + std::to_string(threads) + " --precision " + prec + " --runs 3");
+            if (!m.is_null()) {
+              rss = m["peak_rss_mb"].get<double>();
+              cfg["peak_rss_mb"] = rss;
+            }
           }
-        }
-        std::printf(
-            "%4dx%-4d %3d | %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f | %8.2f %8.2f | %8.2f %8.2f "
-            "| %6.2f %6.2f | %6.1f\n",
-            h, w, threads, med[0], med[1], med[2], med[3], med[4], med[5], med[6], e2e.median,
-            e2e.min, ort, torch, ort > 0 ? e2e.median / ort : 0.0,
-            torch > 0 ? e2e.median / torch : 0.0, rss);
-        std::fflush(stdout);
-        report["configs"].push_back(cfg);
-        if (h == 512 && w == 640 && threads == 2) {  // the headline configuration of the issues
-          report["jfd3_median_ms"] = e2e.median;
-          report["peak_rss_mb"] = rss;
-          if (ort > 0) report["ort_median_ms"] = ort;
-          if (torch > 0) report["torch_median_ms"] = torch;
-          report["stages_median_ms"] = cfg["stages_median_ms"];
+          std::printf(
+              "%4dx%-4d %3d %4s | %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f %7.2f | %8.2f %8.2f | %8.2f "
+              "%8.2f | %6.2f %6.2f | %6.1f\n",
+              h, w, threads, prec.c_str(), med[0], med[1], med[2], med[3], med[4], med[5], med[6],
+              e2e.median, e2e.min, ort, torch, ort > 0 ? e2e.median / ort : 0.0,
+              torch > 0 ? e2e.median / torch : 0.0, rss);
+          std::fflush(stdout);
+          report["configs"].push_back(cfg);
+          // The headline configuration of the issues (float32, as the targets are stated).
+          if (h == 512 && w == 640 && threads == 2 && precision == jfd3::Precision::kFloat32) {
+            report["jfd3_median_ms"] = e2e.median;
+            report["peak_rss_mb"] = rss;
+            if (ort > 0) report["ort_median_ms"] = ort;
+            if (torch > 0) report["torch_median_ms"] = torch;
+            report["stages_median_ms"] = cfg["stages_median_ms"];
+          }
         }
       }
     }

@@ -34,6 +34,7 @@ const char* kUsage =
     "options:\n"
     "  --model FILE         jfd3 .safetensors model (default: the shipped model)\n"
     "  --threads N          worker threads (default: all cores)\n"
+    "  --precision P        fp32 (default) or bf16: the convs' GEMMs (AVX512-BF16 CPUs)\n"
     "  --out FILE           COCO results JSON (default: detections.json)\n"
     "  --annotate DIR       also write each frame with its boxes as PNG into DIR\n"
     "  --threshold T        keep detections with score >= T in the JSON (default 0)\n"
@@ -48,6 +49,7 @@ const char* kUsage =
 struct Options {
   std::string model = JFD3_DEFAULT_MODEL;
   int threads = 0;
+  jfd3::Precision precision = jfd3::Precision::kFloat32;
   std::string out = "detections.json";
   std::string annotate;
   float threshold = 0.0f, draw_threshold = 0.4f;
@@ -68,7 +70,12 @@ Options parse(int argc, char** argv) {
       o.model = args.value(a);
     else if (a == "--threads")
       o.threads = static_cast<int>(args.integer(a));
-    else if (a == "--out")
+    else if (a == "--precision") {
+      const std::string v = args.value(a);
+      if (!jfd3::parse_precision(v, &o.precision)) {
+        throw UsageError{"--precision: fp32 or bf16, got '" + v + "'"};
+      }
+    } else if (a == "--out")
       o.out = args.value(a);
     else if (a == "--annotate")
       o.annotate = args.value(a);
@@ -191,6 +198,7 @@ int run(const Options& o) {
     throw jfd3::Error(o.model, "model file not found (pass --model FILE.safetensors)");
   }
   dopt.threads = o.threads;
+  dopt.precision = o.precision;
   dopt.score_threshold = o.threshold;
   dopt.max_detections = o.max_detections;
   dopt.preprocess = o.pre;

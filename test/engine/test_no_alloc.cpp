@@ -6,6 +6,7 @@
 
 #include <atomic>
 #include <cstdlib>
+#include <vector>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -70,22 +71,30 @@ TEST(NoAllocation, SteadyStateFrameLoop) {
   const cv::Mat sample = cv::imread(
       std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_GRAYSCALE);
   ASSERT_FALSE(sample.empty());
-  jfd3::DetectorOptions o;
-  o.model_path = jfd3::testing::golden_path("reference_model.safetensors");
-  o.threads = 2;
-  jfd3::Detector det(o);
-  jfd3::DetectionResult r;
   cv::Mat frame16;
   sample.convertTo(frame16, CV_16U, 257.0);
-  for (const cv::Mat& frame : {sample, frame16}) {
-    det.detect(frame, r);  // first frame of the size/format: plans and allocates
-    g_allocations = 0;
-    g_counting = true;
-    for (int i = 0; i < 3; ++i) det.detect(frame, r);
-    g_counting = false;
-    EXPECT_EQ(g_allocations.load(), 0)
-        << "heap allocations in 3 steady-state frames of type " << frame.type();
-    EXPECT_FALSE(r.detections.empty());
+  std::vector<jfd3::Precision> precisions = {jfd3::Precision::kFloat32};
+  if (jfd3::precision_supported(jfd3::Precision::kBfloat16)) {
+    precisions.push_back(jfd3::Precision::kBfloat16);
+  }
+  for (const jfd3::Precision precision : precisions) {
+    jfd3::DetectorOptions o;
+    o.model_path = jfd3::testing::golden_path("reference_model.safetensors");
+    o.threads = 2;
+    o.precision = precision;
+    jfd3::Detector det(o);
+    jfd3::DetectionResult r;
+    for (const cv::Mat& frame : {sample, frame16}) {
+      det.detect(frame, r);  // first frame of the size/format: plans and allocates
+      g_allocations = 0;
+      g_counting = true;
+      for (int i = 0; i < 3; ++i) det.detect(frame, r);
+      g_counting = false;
+      EXPECT_EQ(g_allocations.load(), 0)
+          << "heap allocations in 3 steady-state frames of type " << frame.type() << ", "
+          << jfd3::precision_name(precision);
+      EXPECT_FALSE(r.detections.empty());
+    }
   }
 }
 

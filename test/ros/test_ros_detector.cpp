@@ -386,9 +386,10 @@ TEST_F(Nodelet, DiagnosticsCarryTheLatencyFields) {
   for (const char* key :
        {"input rate [Hz]", "output rate [Hz]", "frames dropped", "frames received",
         "frames rejected", "last error", "model", "model arch", "model classes", "model input size",
-        "threads", "bearings", "image topic"})
+        "threads", "precision", "bearings", "image topic"})
     EXPECT_EQ(Diagnostics::value(s, key).rfind("<missing", 0), std::string::npos) << key;
   EXPECT_EQ(Diagnostics::value(s, "threads"), "2");
+  EXPECT_EQ(Diagnostics::value(s, "precision"), "fp32");
   EXPECT_EQ(Diagnostics::value(s, "image topic"), "/cam_a/image_raw");
   // The standard topic diagnostics: rates and the stamp delay of the output.
   const auto out =

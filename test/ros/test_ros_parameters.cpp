@@ -42,6 +42,24 @@ TEST(Parameters, OutOfRangeFallsBackToTheDefault) {
   EXPECT_EQ(p.input_size_policy, "stretch");
 }
 
+TEST(Parameters, PrecisionIsFp32OrASupportedBf16) {
+  DetectorParams p;
+  p.precision = "int8";
+  EXPECT_TRUE(mentions(jfd3_ros::validate(p), "precision = 'int8' is not one of fp32, bf16"));
+  EXPECT_EQ(p.precision, "fp32");
+  p.precision = "bf16";
+  const auto problems = jfd3_ros::validate(p);
+  if (jfd3::precision_supported(jfd3::Precision::kBfloat16)) {
+    EXPECT_TRUE(problems.empty());
+    EXPECT_EQ(p.precision, "bf16");
+    EXPECT_EQ(jfd3_ros::to_detector_options(p).precision, jfd3::Precision::kBfloat16);
+  } else {  // refused with the reason, fp32 in force
+    EXPECT_TRUE(mentions(problems, "needs a CPU with AVX512-BF16"));
+    EXPECT_EQ(p.precision, "fp32");
+  }
+  EXPECT_NE(jfd3_ros::describe(p).find("precision = "), std::string::npos);
+}
+
 TEST(Parameters, StretchLowMustBeBelowHigh) {
   DetectorParams p;
   p.stretch_low_percent = 60;

@@ -9,11 +9,13 @@
 // (depthwise loop; direct loop for tiny channel counts; 1×1 as a plain GEMM; im2col + GEMM
 // otherwise). im2col runs one column tile at a time in the thread pool's per-thread scratch
 // (ThreadPool::scratch), so a conv holds no per-size buffer and forward() allocates nothing once
-// the pool's scratch has grown on the first frame. conv2d_ref is the plain loop of the formula
-// above, kept compiled for tests.
+// the pool's scratch has grown on the first frame. With weights of Precision::kBfloat16 the two
+// GEMM algorithms run the bf16 kernel (src/core/kernels/gemm_bf16.h); the direct loops stay
+// float32. conv2d_ref is the plain loop of the formula above, kept compiled for tests.
 #pragma once
 
 #include <cstdint>
+#include <memory>
 
 #include "jfd3/kernels/activation.h"
 #include "jfd3/tensor.h"
@@ -21,6 +23,9 @@
 #include "jfd3/weights.h"
 
 namespace jfd3 {
+namespace detail {
+struct Bf16Matrix;
+}
 
 struct Conv2dParams {
   int stride_h = 1, stride_w = 1;
@@ -59,6 +64,8 @@ class Conv2d {
 
   int64_t out_channels() const { return w_.weight.dim(0); }
   Algo algo() const { return algo_; }
+  // Whether forward() runs the bf16 GEMM (bf16 weights and a GEMM algorithm, once prepared).
+  bool runs_bf16() const { return bf16_ != nullptr; }
   const ConvWeights& weights() const { return w_; }
   const Conv2dParams& params() const { return p_; }
   const Epilogue& epilogue() const { return epi_; }
@@ -72,6 +79,7 @@ class Conv2d {
   Shape prepared_;
   bool fast_direct_ = false;  // kDirect/kDepthwise at stride 1 or 2: the register-blocked kernel
   Tensor packed_;             // its weights (detail::pack_direct_weights)
+  std::shared_ptr<const detail::Bf16Matrix> bf16_;  // the GEMM's bf16 weights; shared by copies
 };
 
 }  // namespace jfd3

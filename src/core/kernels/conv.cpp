@@ -5,6 +5,7 @@
 #include <cstring>
 
 #include "conv_direct.h"
+#include "gemm_bf16.h"
 #include "jfd3/error.h"
 
 namespace jfd3 {
@@ -92,6 +93,24 @@ void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_
       Y.noalias() = W * X;
       for (int64_t o = 0; o < rows; ++o) apply_epilogue(epi, bias[r0 + o], &Y(o, 0), cols);
     }
+  }
+}
+
+// As gemm_tiled with the bf16 kernel: the same column tiles (the packed X of one, k·tile·2 bytes,
+// stays in L2), scratch from bf16_tile_scratch.
+int64_t bf16_tile(int64_t k) { return std::max<int64_t>(32, kMaxPackedFloats / k / 32 * 32); }
+int64_t bf16_tile_scratch(int64_t k, int64_t n) {
+  return detail::gemm_bf16_scratch_floats(k, std::min(bf16_tile(k), n));
+}
+
+void gemm_bf16_tiled(const detail::Bf16Matrix& w, const float* x, int64_t x_stride, int64_t n,
+                     float* scratch, float* y, int64_t y_stride, const float* bias,
+                     const Epilogue& epi) {
+  const int64_t tile = bf16_tile(w.depth);
+  for (int64_t c0 = 0; c0 < n; c0 += tile) {
+    const int64_t cols = std::min(tile, n - c0);
+    detail::gemm_bf16(w, x + c0, x_stride, cols, scratch, y + c0, y_stride);
+    for (int64_t o = 0; o < w.rows; ++o) apply_epilogue(epi, bias[o], y + o * y_stride + c0, cols);
   }
 }
 
@@ -204,6 +223,16 @@ void Conv2d::prepare(const Shape& in) {
   if (fast_direct_ && packed_.data() == nullptr) {
     packed_ = detail::pack_direct_weights(w_.weight, p_.groups);
   }
+  // bf16 for ungrouped GEMMs (the model has no grouped conv that is not depthwise).
+  const bool gemm = (algo_ == Algo::kGemm1x1 || algo_ == Algo::kIm2colGemm) && p_.groups == 1;
+  if (gemm && w_.precision == Precision::kBfloat16 && bf16_ == nullptr) {
+    if (!detail::cpu_has_bf16()) {
+      throw Error("Conv2d", "bf16 precision needs a CPU with AVX512-BF16, and this one has none");
+    }
+    bf16_ = std::make_shared<const detail::Bf16Matrix>(
+        detail::pack_bf16_weights(w_.weight.data(), g.cout, cin_g * g.kh * g.kw));
+  }
+  if (!gemm) bf16_.reset();
 }
 
 void Conv2d::forward(ConstTensorView x, Tensor& y, ThreadPool& pool) const {
@@ -254,6 +283,17 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
     }
     case Algo::kGemm1x1: {
       // Y[Cout, HW] = W[Cout, Cin] · X[Cin, HW], split over column blocks.
+      if (bf16_ != nullptr) {
+        pool.parallel_for_chunks(
+            hw,
+            [&](int chunk, int64_t begin, int64_t end) {
+              float* scratch = pool.scratch(chunk, bf16_tile_scratch(g.cin, end - begin));
+              gemm_bf16_tiled(*bf16_, x.data() + begin, hw, end - begin, scratch, y.data() + begin,
+                              hw, bias, epi_);
+            },
+            64);
+        return;
+      }
       pool.parallel_for(
           hw,
           [&](int64_t begin, int64_t end) {
@@ -268,6 +308,25 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       // (k × tile floats, at most the GEMM's packing limit) is still in L2 when the GEMM reads
       // it, and no conv keeps a whole [k, H_out·W_out] matrix alive between frames.
       const int64_t k = cin_g * g.kh * g.kw;
+      if (bf16_ != nullptr) {
+        // The fp32 column tile, then its bf16 pairs behind it (64-byte aligned: 16 floats).
+        const int64_t tile = bf16_tile(k);
+        pool.parallel_for_chunks(
+            hw,
+            [&](int chunk, int64_t begin, int64_t end) {
+              const int64_t cols_max = std::min(tile, end - begin);
+              const int64_t col_floats = (k * cols_max + 15) / 16 * 16;
+              float* col = pool.scratch(chunk, col_floats + bf16_tile_scratch(k, cols_max));
+              for (int64_t t0 = begin; t0 < end; t0 += tile) {
+                const int64_t t1 = std::min(end, t0 + tile), cols = t1 - t0;
+                im2col_tile(x.data(), g.cin, g, p_, t0, t1, col);
+                gemm_bf16_tiled(*bf16_, col, cols, cols, col + col_floats, y.data() + t0, hw, bias,
+                                epi_);
+              }
+            },
+            64);
+        return;
+      }
       const int64_t tile = std::max<int64_t>(16, kMaxPackedFloats / k);
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
         pool.parallel_for_chunks(

@@ -60,6 +60,7 @@ ConvWeights stack_convs(const ConvWeights& a, const ConvWeights& b) {
   const int64_t na = a.weight.dim(0), nb = b.weight.dim(0);
   const int64_t per = a.weight.numel() / na;
   ConvWeights s;
+  s.precision = a.precision;
   s.weight.reshape(Shape{na + nb, a.weight.dim(1), a.weight.dim(2), a.weight.dim(3)});
   s.bias.reshape(Shape{na + nb});
   std::copy(a.weight.data(), a.weight.data() + na * per, s.weight.data());
