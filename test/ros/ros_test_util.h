@@ -25,6 +25,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "camera_info_util.h"
 #include "jfd3_ros/DetectionArray.h"
 
 namespace jfd3_ros_test {
@@ -75,20 +76,6 @@ inline sensor_msgs::ImagePtr to_msg(const cv::Mat& m, const std::string& encodin
 inline sensor_msgs::ImagePtr mono8_msg(int h, int w, const std::string& frame_id,
                                        const ros::Time& stamp, int seed = 1) {
   return to_msg(scene8(h, w, seed), "mono8", frame_id, stamp);
-}
-
-inline sensor_msgs::CameraInfo camera_info(const std::string& frame_id, int w, int h, double fx,
-                                           double fy, double cx, double cy) {
-  sensor_msgs::CameraInfo info;
-  info.header.frame_id = frame_id;
-  info.width = w;
-  info.height = h;
-  info.distortion_model = "plumb_bob";
-  info.D = {0, 0, 0, 0, 0};
-  info.K = {fx, 0, cx, 0, fy, cy, 0, 0, 1};
-  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
-  info.P = {fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0};
-  return info;
 }
 
 // Rotation taking optical-frame vectors into a parent frame where the camera body (x fwd, y

@@ -5,22 +5,16 @@
 #include <gtest/gtest.h>
 #include <opencv2/calib3d.hpp>
 
+#include "camera_info_util.h"
 #include "jfd3_ros/bearing.h"
 
 namespace {
 
 constexpr double kDeg = M_PI / 180.0;
 
+// The bearing tests' camera: fx, fy, cx, cy first, as the formulas read.
 sensor_msgs::CameraInfo pinhole(double fx, double fy, double cx, double cy, int w, int h) {
-  sensor_msgs::CameraInfo info;
-  info.width = w;
-  info.height = h;
-  info.distortion_model = "plumb_bob";
-  info.D = {0, 0, 0, 0, 0};
-  info.K = {fx, 0, cx, 0, fy, cy, 0, 0, 1};
-  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
-  info.P = {fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0};
-  return info;
+  return jfd3_ros_test::camera_info("", w, h, fx, fy, cx, cy);
 }
 
 void expect_vec_near(const jfd3_ros::Vec3& a, double x, double y, double z, double tol,
