@@ -189,7 +189,7 @@ target_compile_options(jfd3_ros_detection_monitor PRIVATE ${JFD3_WARNINGS})
 # jfd3_make_bag: a video or image sequence -> Image + CameraInfo (+ static TF) bag.
 add_executable(jfd3_make_bag src/tools/jfd3_make_bag.cpp)
 target_include_directories(jfd3_make_bag PRIVATE ${catkin_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(jfd3_make_bag ${catkin_LIBRARIES} ${OpenCV_LIBS})
+target_link_libraries(jfd3_make_bag jfd3_ros_support ${catkin_LIBRARIES} ${OpenCV_LIBS})
 target_compile_options(jfd3_make_bag PRIVATE ${JFD3_WARNINGS})
 
 # The demo bag (demo.launch): every 5th frame of the bundled CC0 clip at 6 Hz, with camera_info
@@ -326,7 +326,7 @@ if(CATKIN_ENABLE_TESTING)
   # Soak, several cameras in one manager, faults, sim time going backwards (docs/reliability.md):
   # one gtest binary, a .test file per graph. The SIGINT/SIGTERM test starts `detector` itself.
   add_executable(test_ros_reliability EXCLUDE_FROM_ALL test/ros/test_ros_reliability.cpp)
-  target_link_libraries(test_ros_reliability ${catkin_LIBRARIES} ${GTEST_LIBRARIES})
+  target_link_libraries(test_ros_reliability jfd3_ros_support ${catkin_LIBRARIES} ${GTEST_LIBRARIES})
   target_include_directories(test_ros_reliability PRIVATE ${catkin_INCLUDE_DIRS}
                                                           ${GTEST_INCLUDE_DIRS})
   target_compile_options(test_ros_reliability PRIVATE ${JFD3_WARNINGS})

@@ -51,6 +51,11 @@ class BearingModel {
   bool valid_ = false;
 };
 
+// A distortion-free pinhole CameraInfo: K and P from fx, fy, cx, cy, identity R (jfd3_make_bag's
+// synthetic intrinsics, the tests' cameras).
+sensor_msgs::CameraInfo pinhole_camera_info(const std::string& frame_id, int width, int height,
+                                            double fx, double fy, double cx, double cy);
+
 Vec3 normalized(const Vec3& v);
 AzEl azimuth_elevation_body(const Vec3& v);
 AzEl azimuth_elevation_optical(const Vec3& v);

@@ -53,4 +53,18 @@ AzEl azimuth_elevation_optical(const Vec3& v) {
   return azimuth_elevation_body(Vec3{v.z, -v.x, -v.y});
 }
 
+sensor_msgs::CameraInfo pinhole_camera_info(const std::string& frame_id, int width, int height,
+                                            double fx, double fy, double cx, double cy) {
+  sensor_msgs::CameraInfo info;
+  info.header.frame_id = frame_id;
+  info.width = width;
+  info.height = height;
+  info.distortion_model = "plumb_bob";
+  info.D = {0, 0, 0, 0, 0};
+  info.K = {fx, 0, cx, 0, fy, cy, 0, 0, 1};
+  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  info.P = {fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0};
+  return info;
+}
+
 }  // namespace jfd3_ros

@@ -32,6 +32,8 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "jfd3_ros/bearing.h"
+
 namespace fs = std::filesystem;
 
 namespace {
@@ -221,21 +223,13 @@ cv::Mat convert(const cv::Mat& in, const Options& o) {
 }
 
 sensor_msgs::CameraInfo make_info(const Options& o, int w, int h) {
-  sensor_msgs::CameraInfo info;
-  info.width = w;
-  info.height = h;
   double fx = o.fx, fy = o.fy, cx = o.cx, cy = o.cy;
   if (!o.explicit_intrinsics) {
     fx = fy = 0.5 * w / std::tan(0.5 * o.hfov_deg * M_PI / 180.0);
     cx = 0.5 * (w - 1);  // ROS intrinsics: pixel centres at integer coordinates
     cy = 0.5 * (h - 1);
   }
-  info.distortion_model = "plumb_bob";
-  info.D = {0, 0, 0, 0, 0};
-  info.K = {fx, 0, cx, 0, fy, cy, 0, 0, 1};
-  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
-  info.P = {fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0};
-  return info;
+  return jfd3_ros::pinhole_camera_info("", w, h, fx, fy, cx, cy);  // frame id: set per message
 }
 
 geometry_msgs::TransformStamped make_static_tf(const Options& o, const ros::Time& stamp) {

@@ -25,8 +25,8 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "camera_info_util.h"
 #include "jfd3_ros/DetectionArray.h"
+#include "jfd3_ros/bearing.h"
 
 namespace jfd3_ros_test {
 
@@ -76,6 +76,11 @@ inline sensor_msgs::ImagePtr to_msg(const cv::Mat& m, const std::string& encodin
 inline sensor_msgs::ImagePtr mono8_msg(int h, int w, const std::string& frame_id,
                                        const ros::Time& stamp, int seed = 1) {
   return to_msg(scene8(h, w, seed), "mono8", frame_id, stamp);
+}
+
+inline sensor_msgs::CameraInfo camera_info(const std::string& frame_id, int w, int h, double fx,
+                                           double fy, double cx, double cy) {
+  return jfd3_ros::pinhole_camera_info(frame_id, w, h, fx, fy, cx, cy);
 }
 
 // Rotation taking optical-frame vectors into a parent frame where the camera body (x fwd, y
@@ -132,7 +137,8 @@ class Diagnostics {
       start = reports_[name];
     }
     return wait_for(
-        name, [&](const diagnostic_msgs::DiagnosticStatus& s) {
+        name,
+        [&](const diagnostic_msgs::DiagnosticStatus& s) {
           return reports_[name] >= start + fresh && pred(s);  // called with mutex_ held
         },
         timeout);

@@ -5,7 +5,6 @@
 #include <gtest/gtest.h>
 #include <opencv2/calib3d.hpp>
 
-#include "camera_info_util.h"
 #include "jfd3_ros/bearing.h"
 
 namespace {
@@ -14,7 +13,7 @@ constexpr double kDeg = M_PI / 180.0;
 
 // The bearing tests' camera: fx, fy, cx, cy first, as the formulas read.
 sensor_msgs::CameraInfo pinhole(double fx, double fy, double cx, double cy, int w, int h) {
-  return jfd3_ros_test::camera_info("", w, h, fx, fy, cx, cy);
+  return jfd3_ros::pinhole_camera_info("", w, h, fx, fy, cx, cy);
 }
 
 void expect_vec_near(const jfd3_ros::Vec3& a, double x, double y, double z, double tol,
