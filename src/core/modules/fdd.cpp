@@ -26,32 +26,13 @@
 #include "jfd3/error.h"
 #include "jfd3/kernels/conv.h"
 #include "jfd3/kernels/deconv.h"
+#include "jfd3/kernels/elementwise.h"
 #include "jfd3/kernels/resize.h"
 
 namespace jfd3 {
 namespace {
 
 constexpr int64_t kBase = 2;  // base channel c of JFD3-N
-
-// y += x, element-wise (the ResBlock / FAM residuals and the image skips of F3 and F5).
-void add_inplace(TensorView y, ConstTensorView x, ThreadPool& pool) {
-  pool.parallel_for(
-      y.numel(),
-      [&](int64_t b, int64_t e) {
-        for (int64_t i = b; i < e; ++i) y[i] += x[i];
-      },
-      1 << 14);
-}
-
-// y = a ⊙ b (FAM's gate).
-void multiply(ConstTensorView a, ConstTensorView b, TensorView y, ThreadPool& pool) {
-  pool.parallel_for(
-      y.numel(),
-      [&](int64_t s, int64_t e) {
-        for (int64_t i = s; i < e; ++i) y[i] = a[i] * b[i];
-      },
-      1 << 14);
-}
 
 // BasicConv `<name>.main.0`: pad k//2, bias, ReLU iff relu.
 Conv2d basic_conv(const Weights& w, const std::string& name, int64_t cout, int64_t cin, int k,

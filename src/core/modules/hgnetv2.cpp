@@ -31,19 +31,11 @@
 
 #include "jfd3/error.h"
 #include "jfd3/kernels/conv.h"
+#include "jfd3/kernels/elementwise.h"
 #include "jfd3/kernels/pool.h"
 
 namespace jfd3 {
 namespace {
-
-void add_inplace(TensorView y, ConstTensorView x, ThreadPool& pool) {
-  pool.parallel_for(
-      y.numel(),
-      [&](int64_t b, int64_t e) {
-        for (int64_t i = b; i < e; ++i) y[i] += x[i];
-      },
-      1 << 14);
-}
 
 // ConvBNAct `<name>`: conv (no bias) + BN folded; ReLU + LAB in the epilogue when act.
 Conv2d conv_bn_act(const Weights& w, const std::string& name, int64_t cout, int64_t cin, int k,
