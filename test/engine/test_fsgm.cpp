@@ -14,53 +14,10 @@
 #include <cstdlib>
 #include <string>
 
+#include "alloc_counter.h"
 #include "jfd3/error.h"
 #include "jfd3/modules/fsgm.h"
 #include "parity.h"
-
-// Counting allocator: every malloc-family call of the process goes through these while
-// g_counting is set (operator new, std::aligned_alloc in Tensor and Eigen's buffers all end here).
-extern "C" {
-void* __libc_malloc(size_t);
-void* __libc_calloc(size_t, size_t);
-void* __libc_realloc(void*, size_t);
-void* __libc_memalign(size_t, size_t);
-}
-namespace {
-std::atomic<bool> g_counting{false};
-std::atomic<long> g_allocations{0};
-// Out of line so that a debugger can break on it to find the caller.
-__attribute__((noinline)) void allocation_seen() { g_allocations.fetch_add(1); }
-inline void count() {
-  if (g_counting.load(std::memory_order_relaxed)) allocation_seen();
-}
-}  // namespace
-// Not under AddressSanitizer, whose allocator the glibc one must not be mixed with.
-#if !defined(__SANITIZE_ADDRESS__)
-extern "C" {
-void* malloc(size_t n) {
-  count();
-  return __libc_malloc(n);
-}
-void* calloc(size_t n, size_t s) {
-  count();
-  return __libc_calloc(n, s);
-}
-void* realloc(void* p, size_t n) {
-  count();
-  return __libc_realloc(p, n);
-}
-void* aligned_alloc(size_t a, size_t n) {
-  count();
-  return __libc_memalign(a, n);
-}
-int posix_memalign(void** p, size_t a, size_t n) {
-  count();
-  *p = __libc_memalign(a, n);
-  return *p == nullptr ? 12 /* ENOMEM */ : 0;
-}
-}
-#endif
 
 namespace {
 
@@ -111,8 +68,8 @@ TEST_P(FsgmParity, MatchesGolden) {
 INSTANTIATE_TEST_SUITE_P(Sizes, FsgmParity, ::testing::Values("128x160", "512x640"));
 
 TEST(Fsgm, PreparedForwardDoesNotAllocate) {
-#if defined(__SANITIZE_ADDRESS__)
-  GTEST_SKIP() << "AddressSanitizer replaces the allocator: allocations are not counted";
+#if !defined(JFD3_COUNT_ALLOCATIONS)
+  GTEST_SKIP() << "allocations are counted with glibc's allocator only (not under ASan)";
 #endif
   const Weights weights(reference_weights(), "backbone.");
   Fsgm fsgm;
@@ -123,12 +80,11 @@ TEST(Fsgm, PreparedForwardDoesNotAllocate) {
   ThreadPool pool(2);
   Tensor out;
   fsgm.forward(stem, prior, out, pool);  // first call sizes `out`
-  g_allocations = 0;
-  g_counting = true;
-  fsgm.forward(stem, prior, out, pool);
-  fsgm.forward(stem, prior, out, pool);
-  g_counting = false;
-  EXPECT_EQ(g_allocations.load(), 0);
+  EXPECT_EQ(allocations_during([&] {
+              fsgm.forward(stem, prior, out, pool);
+              fsgm.forward(stem, prior, out, pool);
+            }),
+            0);
 }
 
 TEST(Fsgm, RejectsBadSizes) {

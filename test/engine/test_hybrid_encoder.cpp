@@ -9,55 +9,10 @@
 #include <cmath>
 #include <cstdio>
 
+#include "alloc_counter.h"
 #include "jfd3/error.h"
 #include "jfd3/modules/hybrid_encoder.h"
 #include "parity.h"
-
-// Heap allocations counted in a window, to check that a prepared forward() allocates nothing.
-// glibc only: malloc/calloc/realloc are interposed and forwarded to glibc's own entry points, so
-// Eigen's internal buffers (which bypass operator new) are counted too.
-// Not under AddressSanitizer, whose allocator the glibc one must not be mixed with.
-#if defined(__GLIBC__) && !defined(__SANITIZE_ADDRESS__)
-extern "C" void* __libc_malloc(size_t);
-extern "C" void* __libc_calloc(size_t, size_t);
-extern "C" void* __libc_realloc(void*, size_t);
-namespace {
-std::atomic<bool> g_counting{false};
-std::atomic<long> g_allocations{0};
-}  // namespace
-extern "C" void* malloc(size_t n) {
-  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
-  return __libc_malloc(n);
-}
-extern "C" void* calloc(size_t n, size_t s) {
-  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
-  return __libc_calloc(n, s);
-}
-extern "C" void* realloc(void* p, size_t n) {
-  if (g_counting.load(std::memory_order_relaxed)) ++g_allocations;
-  return __libc_realloc(p, n);
-}
-#define JFD3_COUNT_ALLOCATIONS 1
-#endif
-
-namespace {
-
-// Heap allocations made by fn() (-1 where they cannot be counted).
-template <typename Fn>
-long allocations_during(Fn&& fn) {
-#if defined(JFD3_COUNT_ALLOCATIONS)
-  g_allocations = 0;
-  g_counting = true;
-  fn();
-  g_counting = false;
-  return g_allocations.load();
-#else
-  fn();
-  return -1;
-#endif
-}
-
-}  // namespace
 
 namespace {
 
