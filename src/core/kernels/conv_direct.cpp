@@ -19,9 +19,9 @@ inline V8 load8(const float* p) {
 inline void store8(float* p, V8 v) { std::memcpy(p, &v, sizeof v); }
 
 // The 8 even-indexed floats of p[0..16): the inputs of 8 adjacent output pixels at stride 2.
+// (__builtin_shufflevector: Clang's, and GCC's since 12.)
 inline V8 load8_even(const float* p) {
-  typedef int I8 __attribute__((vector_size(32)));
-  return __builtin_shuffle(load8(p), load8(p + 8), I8{0, 2, 4, 6, 8, 10, 12, 14});
+  return __builtin_shufflevector(load8(p), load8(p + 8), 0, 2, 4, 6, 8, 10, 12, 14);
 }
 
 // Input column of output column j is j·S − pl + b·d (S the stride, both directions).
