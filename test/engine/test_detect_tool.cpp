@@ -17,6 +17,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "jfd3/weights.h"
 #include "parity.h"
 
 namespace fs = std::filesystem;
@@ -137,6 +138,33 @@ TEST_F(DetectTool, MistakesGiveAReasonAndAFailureStatus) {
 
   r = run("--size 100x100 " + kFrame);
   EXPECT_EQ(r.status, 2) << r.output;
+
+  r = run("--precision int8 " + kFrame);
+  EXPECT_EQ(r.status, 2) << r.output;
+  EXPECT_NE(r.output.find("--precision: fp32 or bf16"), std::string::npos) << r.output;
+}
+
+// --precision bf16 runs where the CPU has AVX512-BF16 (the same top detection as fp32, within
+// bf16's rounding: 0.023 in score on these random reference weights, whose activations are large;
+// the trained model's agreement is test_gemm_bf16's) and is refused with the reason elsewhere.
+TEST_F(DetectTool, Bf16PrecisionRunsOrIsRefusedWithTheReason) {
+  const fs::path fp32 = dir_ / "fp32.json", bf16 = dir_ / "bf16.json";
+  ToolRun r = run("--quiet --out " + fp32.string() + " " + kFrame);
+  ASSERT_EQ(r.status, 0) << r.output;
+  r = run("--quiet --precision bf16 --out " + bf16.string() + " " + kFrame);
+  if (!jfd3::precision_supported(jfd3::Precision::kBfloat16)) {
+    EXPECT_EQ(r.status, 1) << r.output;
+    EXPECT_NE(r.output.find("AVX512-BF16"), std::string::npos) << r.output;
+    return;
+  }
+  ASSERT_EQ(r.status, 0) << r.output;
+  const json a = read_json(fp32), b = read_json(bf16);
+  ASSERT_FALSE(a.empty());
+  ASSERT_EQ(a.size(), b.size());
+  EXPECT_NEAR(a[0]["score"].get<double>(), b[0]["score"].get<double>(), 0.05);
+  for (int k = 0; k < 4; ++k) {
+    EXPECT_NEAR(a[0]["bbox"][k].get<double>(), b[0]["bbox"][k].get<double>(), 1.0) << k;
+  }
 }
 
 }  // namespace
