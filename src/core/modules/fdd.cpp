@@ -201,24 +201,20 @@ void Fdd::prepare(int64_t h, int64_t w, Workspace* ws) {
   const int64_t c = kBase, h2 = h / 2, w2 = w / 2, h4 = h / 4, w4 = w / 4;
   m.h = h;
   m.w = w;
-  place_or_reshape(ws, m.full_t, Shape{c, h, w});
+  const Shape full{c, h, w}, half{2 * c, h2, w2}, quarter{4 * c, h4, w4};
+  // Placement order is the arena layout: keep it.
+  place_or_reshape(ws, m.full_t, full);
   place_or_reshape(ws, m.aff0_cat, Shape{7 * c, h, w});
-  place_or_reshape(ws, m.half_a, Shape{2 * c, h2, w2});
-  place_or_reshape(ws, m.half_b, Shape{2 * c, h2, w2});
-  place_or_reshape(ws, m.half_t, Shape{2 * c, h2, w2});
-  place_or_reshape(ws, m.scm2_cat, Shape{2 * c, h2, w2});
-  place_or_reshape(ws, m.z2, Shape{2 * c, h2, w2});
+  for (Tensor* t : {&m.half_a, &m.half_b, &m.half_t, &m.scm2_cat, &m.z2}) {
+    place_or_reshape(ws, *t, half);
+  }
   place_or_reshape(ws, m.aff1_cat, Shape{7 * c, h2, w2});
-  place_or_reshape(ws, m.quarter_a, Shape{4 * c, h4, w4});
-  place_or_reshape(ws, m.quarter_b, Shape{4 * c, h4, w4});
-  place_or_reshape(ws, m.quarter_t, Shape{4 * c, h4, w4});
-  place_or_reshape(ws, m.f2, Shape{4 * c, h4, w4});
-  place_or_reshape(ws, m.scm1_cat, Shape{4 * c, h4, w4});
-  place_or_reshape(ws, m.z4, Shape{4 * c, h4, w4});
+  for (Tensor* t : {&m.quarter_a, &m.quarter_b, &m.quarter_t, &m.f2, &m.scm1_cat, &m.z4}) {
+    place_or_reshape(ws, *t, quarter);
+  }
 
   m.scm2.prepare(h2, w2, m.scm2_t0, m.scm2_t1, m.scm2_t2, ws);
   m.scm1.prepare(h4, w4, m.scm1_t0, m.scm1_t1, m.scm1_t2, ws);
-  const Shape full{c, h, w}, half{2 * c, h2, w2}, quarter{4 * c, h4, w4};
   m.feat_extract0.prepare(Shape{3, h, w});
   m.feat_extract1.prepare(full);
   m.feat_extract2.prepare(half);
