@@ -38,6 +38,10 @@ TEST(Deconv2d, MatchesReferenceOverSweptShapes) {
   const Case cases[] = {
       {8, 4, 4, 2, 1, 0, 1, 8, 10, Act::kReLU},    // MIMO feat_extract.3
       {4, 2, 4, 2, 1, 0, 1, 7, 13, Act::kReLU},    // feat_extract.4, odd sizes
+      {4, 2, 4, 2, 1, 0, 1, 5, 37, Act::kReLU},    // k4 s2 p1 fast path: vectors + both borders
+      {3, 7, 4, 2, 1, 0, 1, 4, 26, Act::kNone},    // ... a 4 + 3 block of channels, 9-wide rows
+      {1, 1, 4, 2, 1, 0, 1, 1, 9, Act::kSiLU},     // ... one input row, one vector exactly
+      {2, 5, 4, 2, 1, 0, 1, 3, 1, Act::kNone},     // ... one column: borders only
       {16, 16, 4, 4, 0, 0, 1, 5, 6, Act::kNone},   // SCA deconv: 4x4 blocks
       {3, 5, 3, 2, 1, 1, 1, 9, 6, Act::kSiLU},     // odd kernel + output_padding
       {5, 7, 3, 1, 1, 0, 1, 6, 11, Act::kNone},    // stride 1 ("same")

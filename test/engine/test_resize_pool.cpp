@@ -48,6 +48,36 @@ TEST(ResizeNearest, MatchesReferenceOverSweptShapes) {
   }
 }
 
+// add_nearest_up = act(y + resize_nearest_up(x)), the upsampled map never written; exact, since
+// each output is one addition either way.
+TEST(AddNearestUp, EqualsResizeThenAdd) {
+  const int shapes[][3] = {{1, 1, 1}, {2, 4, 5}, {4, 7, 9}, {3, 2, 17}};
+  std::mt19937 rng(20261216);
+  for (const auto& s : shapes) {
+    for (int f : {2, 4}) {
+      for (Act act : {Act::kNone, Act::kReLU}) {
+        for (int threads : {1, 3}) {
+          ThreadPool pool(threads);
+          std::ostringstream d;
+          d << "shape=" << s[0] << "x" << s[1] << "x" << s[2] << " factor=" << f
+            << " relu=" << (act == Act::kReLU) << " threads=" << threads;
+          const Tensor x = random_tensor(Shape{s[0], s[1], s[2]}, rng);
+          Tensor y = random_tensor(Shape{s[0], s[1] * f, s[2] * f}, rng);
+          Tensor expected(y.shape());
+          resize_nearest_ref(x, static_cast<float>(f), expected);
+          for (int64_t i = 0; i < y.numel(); ++i) expected[i] = activate(act, y[i] + expected[i]);
+          add_nearest_up(x, f, act, y, pool);
+          for (int64_t i = 0; i < y.numel(); ++i)
+            ASSERT_EQ(y[i], expected[i]) << d.str() << " at " << i;
+        }
+      }
+    }
+  }
+  ThreadPool pool(1);
+  Tensor x(Shape{2, 3, 3}), wrong(Shape{2, 6, 5});
+  EXPECT_THROW(add_nearest_up(x, 2, Act::kNone, wrong, pool), jfd3::Error);
+}
+
 // Spec §2.0: ×0.5 takes the even pixels, ×2 replicates into 2×2 blocks.
 TEST(ResizeNearest, HalfAndDoubleByHand) {
   const Tensor x(Shape{1, 2, 4}, {0, 1, 2, 3, 4, 5, 6, 7});

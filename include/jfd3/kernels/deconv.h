@@ -13,8 +13,9 @@
 // that owns its row (no write conflicts between threads, no atomics). Within the row, output
 // columns are split into their s_w phases (q ≡ φ mod s_w); each phase is a plain correlation with
 // the taps b ≡ φ + pad_w (mod s_w), accumulated contiguously in a phase-major scratch row, and
-// the fused epilogue interleaves the phases back into the output. deconv2d_ref is the scatter
-// loop of the formula, kept compiled for tests.
+// the fused epilogue interleaves the phases back into the output. The k=4, s=2, pad=1 case has
+// its own register-blocked loop (each output column pair reads three input columns per input
+// row; deconv.cpp). deconv2d_ref is the scatter loop of the formula, kept compiled for tests.
 #pragma once
 
 #include <cstdint>
@@ -71,6 +72,7 @@ class Deconv2d {
   Deconv2dParams p_;
   Epilogue epi_;
   Shape prepared_;
+  bool upsample2_ = false;  // k=4, s=2, pad=1, groups 1: the register-blocked loop
 };
 
 }  // namespace jfd3

@@ -8,6 +8,7 @@
 // rule for a scale factor s, src = min(floor(dst · (1/s)), in − 1), kept compiled for tests.
 #pragma once
 
+#include "jfd3/kernels/activation.h"
 #include "jfd3/tensor.h"
 #include "jfd3/thread_pool.h"
 
@@ -17,6 +18,11 @@ namespace jfd3 {
 void resize_nearest_down(ConstTensorView x, int factor, TensorView y, ThreadPool& pool);
 // y [C, H·f, W·f] = x [C, H, W] with each pixel repeated into an f×f block.
 void resize_nearest_up(ConstTensorView x, int factor, TensorView y, ThreadPool& pool);
+// y [C, H·f, W·f] = act(y + resize_nearest_up(x, f)), without the upsampled copy: a 1×1 conv over
+// a concatenation that holds upsampled maps is the sum of 1×1 convs, and a 1×1 conv commutes
+// with nearest upsampling, so the upsampled part can be convolved at the low resolution and
+// added here (the FDD's AFFs).
+void add_nearest_up(ConstTensorView x, int factor, Act act, TensorView y, ThreadPool& pool);
 
 // The reference: y preshaped; scale_factor as passed to F.interpolate (0.5, 2, ...).
 void resize_nearest_ref(ConstTensorView x, float scale_factor, TensorView y);

@@ -1,6 +1,7 @@
 #include "jfd3/kernels/deconv.h"
 
 #include <algorithm>
+#include <cstring>
 
 #include "jfd3/error.h"
 
@@ -9,6 +10,113 @@ namespace {
 
 int64_t out_size(int64_t n, int stride, int pad, int64_t k, int output_pad) {
   return (n - 1) * stride - 2 * pad + k + output_pad;
+}
+
+// --- The k=4, s=2, pad=1 case (MIMO-UNet's feat_extract.3/.4), output [Cout, 2H, 2W] ---
+// Output row 2m takes input rows m (tap a = 1) and m − 1 (a = 3); row 2m + 1 takes rows m + 1
+// (a = 0) and m (a = 2). Columns likewise, so output columns 2n and 2n + 1 read input columns
+// n − 1, n and n + 1 only:
+//   even[n] = Σ_c Σ_(i,a) W[a][1]·x[i][n] + W[a][3]·x[i][n − 1]
+//   odd[n]  = Σ_c Σ_(i,a) W[a][0]·x[i][n + 1] + W[a][2]·x[i][n]
+// The fast path keeps eight n of up to kUp2Block output channels in registers and interleaves
+// even and odd on the store; the general gather below would stream a scratch row per tap.
+constexpr int kUp2Block = 4;
+
+typedef float V8 __attribute__((vector_size(32)));  // as in conv_direct.cpp
+
+inline V8 load8(const float* p) {
+  V8 v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store8(float* p, V8 v) { std::memcpy(p, &v, sizeof v); }
+
+struct Up2Rows {
+  int64_t i[2];  // input rows feeding the output row, with their taps a; n = how many are inside
+  int a[2];
+  int n = 0;
+};
+
+Up2Rows up2_rows(int64_t r, int64_t h) {
+  const int64_t m = r / 2;
+  const int64_t rows[2] = {r % 2 == 0 ? m : m + 1, r % 2 == 0 ? m - 1 : m};
+  const int taps[2] = {r % 2 == 0 ? 1 : 0, r % 2 == 0 ? 3 : 2};
+  Up2Rows out;
+  for (int k = 0; k < 2; ++k) {
+    if (rows[k] < 0 || rows[k] >= h) continue;
+    out.i[out.n] = rows[k];
+    out.a[out.n++] = taps[k];
+  }
+  return out;
+}
+
+// Output columns 2n and 2n + 1 of B channels, any n (bounds checked): the borders.
+template <int B>
+void up2_pixel(const float* x, const float* const* wk, int64_t cin, int64_t h, int64_t w,
+               const Up2Rows& rows, int64_t n, float* const* out) {
+  for (int o = 0; o < B; ++o) {
+    float even = 0.0f, odd = 0.0f;
+    for (int64_t c = 0; c < cin; ++c) {
+      for (int k = 0; k < rows.n; ++k) {
+        const float* xr = x + (c * h + rows.i[k]) * w;
+        const float* t = wk[o] + (c * 4 + rows.a[k]) * 4;
+        even += t[1] * xr[n];
+        if (n >= 1) even += t[3] * xr[n - 1];
+        if (n + 1 < w) odd += t[0] * xr[n + 1];
+        odd += t[2] * xr[n];
+      }
+    }
+    out[o][2 * n] = even;
+    out[o][2 * n + 1] = odd;
+  }
+}
+
+// Output columns [2n, 2n + 16) of B channels; needs 1 ≤ n and n + 8 < w.
+template <int B>
+void up2_vector(const float* x, const float* const* wk, int64_t cin, int64_t h, int64_t w,
+                const Up2Rows& rows, int64_t n, float* const* out) {
+  V8 even[B], odd[B];
+  for (int o = 0; o < B; ++o) even[o] = odd[o] = V8{};
+  for (int64_t c = 0; c < cin; ++c) {
+    for (int k = 0; k < rows.n; ++k) {
+      const float* xr = x + (c * h + rows.i[k]) * w + n;
+      const V8 left = load8(xr - 1), centre = load8(xr), right = load8(xr + 1);
+      for (int o = 0; o < B; ++o) {
+        const float* t = wk[o] + (c * 4 + rows.a[k]) * 4;
+        even[o] += t[1] * centre + t[3] * left;
+        odd[o] += t[0] * right + t[2] * centre;
+      }
+    }
+  }
+  for (int o = 0; o < B; ++o) {
+    store8(out[o] + 2 * n, __builtin_shufflevector(even[o], odd[o], 0, 8, 1, 9, 2, 10, 3, 11));
+    store8(out[o] + 2 * n + 8,
+           __builtin_shufflevector(even[o], odd[o], 4, 12, 5, 13, 6, 14, 7, 15));
+  }
+}
+
+template <int B>
+void up2_row(const float* x, const float* const* wk, int64_t cin, int64_t h, int64_t w, int64_t r,
+             float* const* out) {
+  const Up2Rows rows = up2_rows(r, h);
+  int64_t n = 0;
+  for (; n < std::min<int64_t>(1, w); ++n) up2_pixel<B>(x, wk, cin, h, w, rows, n, out);
+  for (; n + 8 < w; n += 8) up2_vector<B>(x, wk, cin, h, w, rows, n, out);
+  for (; n < w; ++n) up2_pixel<B>(x, wk, cin, h, w, rows, n, out);
+}
+
+void up2_row_n(int nb, const float* x, const float* const* wk, int64_t cin, int64_t h, int64_t w,
+               int64_t r, float* const* out) {
+  switch (nb) {
+    case 4:
+      return up2_row<4>(x, wk, cin, h, w, r, out);
+    case 3:
+      return up2_row<3>(x, wk, cin, h, w, r, out);
+    case 2:
+      return up2_row<2>(x, wk, cin, h, w, r, out);
+    default:
+      return up2_row<1>(x, wk, cin, h, w, r, out);
+  }
 }
 
 }  // namespace
@@ -69,6 +177,8 @@ Deconv2d::Deconv2d(ConvWeights weights, Deconv2dParams params, Epilogue epilogue
     }
   }
   bias_ = std::move(weights.bias);
+  upsample2_ = kh_ == 4 && kw_ == 4 && p_.stride_h == 2 && p_.stride_w == 2 && p_.pad_h == 1 &&
+               p_.pad_w == 1 && p_.output_pad_h == 0 && p_.output_pad_w == 0 && p_.groups == 1;
 }
 
 Shape Deconv2d::output_shape(const Shape& in) const {
@@ -101,6 +211,31 @@ void Deconv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const 
     throw Error("Deconv2d", "output view " + y.shape().str() + ", expected " + out.str());
   }
   const int64_t h = x.dim(1), w = x.dim(2), ho = out[1], wo = out[2];
+  if (upsample2_) {
+    const int64_t blocks = (cout_ + kUp2Block - 1) / kUp2Block;
+    // One task per (block of output channels, output row).
+    pool.parallel_for(
+        blocks * ho,
+        [&](int64_t begin, int64_t end) {
+          for (int64_t t = begin; t < end; ++t) {
+            const int64_t o0 = (t / ho) * kUp2Block, r = t % ho;
+            const int nb = static_cast<int>(std::min<int64_t>(kUp2Block, cout_ - o0));
+            const float* wk[kUp2Block];
+            float* yr[kUp2Block];
+            for (int o = 0; o < nb; ++o) {
+              wk[o] = wt_.data() + (o0 + o) * cin_ * 16;
+              yr[o] = y.data() + ((o0 + o) * ho + r) * wo;
+            }
+            up2_row_n(nb, x.data(), wk, cin_, h, w, r, yr);
+            for (int o = 0; o < nb; ++o) {
+              const float bo = bias_[o0 + o];
+              for (int64_t q = 0; q < wo; ++q) yr[o][q] = epi_(yr[o][q] + bo);
+            }
+          }
+        },
+        4);
+    return;
+  }
   const int64_t cin_g = cin_ / p_.groups, cout_g = cout_ / p_.groups;
   const int64_t sh = p_.stride_h, sw = p_.stride_w;
   pool.parallel_for_chunks(

@@ -52,6 +52,32 @@ void resize_nearest_up(ConstTensorView x, int factor, TensorView y, ThreadPool& 
       16);
 }
 
+void add_nearest_up(ConstTensorView x, int factor, Act act, TensorView y, ThreadPool& pool) {
+  const int64_t c = x.dim(0), h = x.dim(1), w = x.dim(2), f = factor;
+  const int64_t wo = w * f;
+  check(x, y, h * f, wo, "add_nearest_up");
+  pool.parallel_for(
+      c * h * f,
+      [&](int64_t begin, int64_t end) {
+        for (int64_t t = begin; t < end; ++t) {  // output row t of the [C·H·f, W·f] stack
+          const float* src = x.data() + (t / f) * w;
+          float* dst = y.data() + t * wo;
+          if (f == 2) {  // the FDD's factor, spelled out so the compiler vectorises it
+            for (int64_t j = 0; j < w; ++j) {
+              dst[2 * j] += src[j];
+              dst[2 * j + 1] += src[j];
+            }
+          } else {
+            for (int64_t j = 0; j < w; ++j) {
+              for (int64_t k = 0; k < f; ++k) dst[j * f + k] += src[j];
+            }
+          }
+          activate_inplace(act, dst, wo);
+        }
+      },
+      16);
+}
+
 void resize_nearest_ref(ConstTensorView x, float scale_factor, TensorView y) {
   const int64_t h = x.dim(1), w = x.dim(2), ho = y.dim(1), wo = y.dim(2);
   const float inv = 1.0f / scale_factor;

@@ -16,9 +16,12 @@
 //
 // Every concatenation is one preallocated [C,h,w] buffer whose channel ranges (contiguous planes)
 // are written directly by their producers: the resizes of the pyramid go into the SCM inputs, the
-// encoder outputs and their resized copies into the AFF inputs, the transposed convs and the AFF
-// outputs into the Convs inputs. Nothing is copied to concatenate. All convs have bias and no
-// norm; every conv here is tiny (≤ 8·8·9 MACs per pixel), so Conv2d runs its direct loop.
+// transposed convs and the AFF outputs into the Convs inputs. Nothing is copied to concatenate.
+// The AFFs' 1×1 convs never see their upsampled inputs: a 1×1 conv over [u, up(v), up²(w)] is
+// W_u·u + up(W_v·v + up(W_w·w)) (nearest upsampling commutes with a 1×1 conv), so the v and w
+// parts are convolved at their own resolution and added while upsampling (add_nearest_up). At
+// 640×512 that saves writing and reading twelve full-resolution channels. All convs have bias
+// and no norm; every conv here is tiny (≤ 8·8·9 MACs per pixel), so Conv2d runs its direct loop.
 #include "jfd3/modules/fdd.h"
 
 #include <string>
@@ -49,6 +52,23 @@ Deconv2d basic_deconv(const Weights& w, const std::string& name, int64_t cin, in
   cw.weight = conv.get("weight", {cin, cout, 4, 4});  // [Cin, Cout, kh, kw] (PyTorch layout)
   cw.bias = conv.get("bias", {cout});
   return Deconv2d(std::move(cw), Deconv2dParams::make(2, 1), Epilogue{Act::kReLU, 1.0f, 0.0f});
+}
+
+// The 1×1 conv over input channels [c0, c1) of a loaded 1×1 conv: its bias only if with_bias (the
+// parts of a split conv must add it once), no activation (it comes after the sum).
+Conv2d pointwise_part(const ConvWeights& whole, int64_t c0, int64_t c1, bool with_bias) {
+  const int64_t cout = whole.weight.dim(0), cin = whole.weight.dim(1);
+  ConvWeights part;
+  part.weight.reshape(Shape{cout, c1 - c0, 1, 1});
+  part.bias.reshape(Shape{cout});
+  for (int64_t o = 0; o < cout; ++o) {
+    for (int64_t c = c0; c < c1; ++c) {
+      part.weight[o * (c1 - c0) + c - c0] = whole.weight[o * cin + c];
+    }
+    part.bias[o] = with_bias ? whole.bias[o] : 0.0f;
+  }
+  part.precision = whole.precision;
+  return Conv2d(std::move(part), Conv2dParams::same(0), Epilogue{});
 }
 
 struct ResBlock {
@@ -133,7 +153,11 @@ struct Fdd::Impl {
   Deconv2d feat_extract3, feat_extract4;
   ResLevel encoder[3], decoder[3];
   Conv2d convs0, convs1, convs_out0;
-  Conv2d aff0_conv0, aff0_conv1, aff1_conv0, aff1_conv1;
+  // AFF.0 = conv3×3(ReLU(conv1×1[res1, 2×res2, 4×F2])) at full resolution, its 1×1 split by the
+  // resolution of its inputs; AFF.1 = the same over [½res1, res2, 2×F2] at half resolution, split
+  // into the part over ½res1 and res2 (adjacent in aff1_cat) and the part over F2.
+  Conv2d aff0_conv0_full, aff0_conv0_half, aff0_conv0_quarter, aff0_conv1;
+  Conv2d aff1_conv0_half, aff1_conv0_quarter, aff1_conv1;
   Conv2d fam1_merge, fam2_merge;
   Scm scm1, scm2;
   bool loaded = false;
@@ -141,17 +165,16 @@ struct Fdd::Impl {
   // Prepared size.
   int64_t h = 0, w = 0;
 
-  // Scratch, sized by prepare() (placed in the model's Workspace when given). Full resolution:
-  // Full resolution holds 16 channels, not 24: AFF.0's input is also the home of the maps that
-  // live while its slices are unused (see full_views), and Convs.1's input reuses its first
-  // channels once AFF.0 has read them (every full-resolution channel is 1.3 MB at 640×512).
-  mutable Tensor aff0_cat;  // [14] = [res1 (F0), 2×res2, 4×F2]; later [ReLU(fe.4ᵀ), res1', ...]
-  mutable Tensor full_t;    // [2] AFF.0's 1×1 output, read while aff0_cat is rewritten
+  // Scratch, sized by prepare() (placed in the model's Workspace when given). Full resolution
+  // is one buffer of 8 channels (each 1.3 MB at 640×512) whose channel pairs change roles, see
+  // forward(): [res1 | Encoder.0's scratch ×3], then [res1 | AFF.0's 1×1 | ReLU(fe.4ᵀ) | res1'],
+  // then [Decoder.2's maps ×3 | ·].
+  mutable Tensor full_maps;  // [8]
   // Half resolution [·,H/2,W/2]:
   mutable Tensor half_a, half_b, half_t;  // [4]
   mutable Tensor scm2_cat;                // [4] = [x½, SCM2 chain]
   mutable Tensor scm2_t0, scm2_t1, scm2_t2, z2;
-  mutable Tensor aff1_cat;  // [14] = [½res1, res2 (F1), 2×F2]; later [ReLU(fe.3ᵀ), res2', ...]
+  mutable Tensor aff1_cat;  // [8] = [½res1, res2 (F1), free]; later [ReLU(fe.3ᵀ), res2']
   // Quarter resolution [·,H/4,W/4]:
   mutable Tensor quarter_a, quarter_b, quarter_t, f2;  // [8]
   mutable Tensor scm1_cat;                             // [8] = [x¼, SCM1 chain]
@@ -179,9 +202,14 @@ void Fdd::load(const Weights& w) {
   m.convs0 = basic_conv(w, "Convs.0", 2 * c, 4 * c, 1, 1, true);
   m.convs1 = basic_conv(w, "Convs.1", c, 2 * c, 1, 1, true);
   m.convs_out0 = basic_conv(w, "ConvsOut.0", 3, 4 * c, 3, 1, false);
-  m.aff0_conv0 = basic_conv(w, "AFFs.0.conv.0", c, 7 * c, 1, 1, true);
+  const ConvWeights aff0 = load_conv(w, "AFFs.0.conv.0.main.0", {c, 7 * c, 1, 1});
+  m.aff0_conv0_full = pointwise_part(aff0, 0, c, true);              // res1
+  m.aff0_conv0_half = pointwise_part(aff0, c, 3 * c, false);         // res2
+  m.aff0_conv0_quarter = pointwise_part(aff0, 3 * c, 7 * c, false);  // F2
   m.aff0_conv1 = basic_conv(w, "AFFs.0.conv.1", c, c, 3, 1, false);
-  m.aff1_conv0 = basic_conv(w, "AFFs.1.conv.0", 2 * c, 7 * c, 1, 1, true);
+  const ConvWeights aff1 = load_conv(w, "AFFs.1.conv.0.main.0", {2 * c, 7 * c, 1, 1});
+  m.aff1_conv0_half = pointwise_part(aff1, 0, 3 * c, true);          // ½res1, res2
+  m.aff1_conv0_quarter = pointwise_part(aff1, 3 * c, 7 * c, false);  // F2
   m.aff1_conv1 = basic_conv(w, "AFFs.1.conv.1", 2 * c, 2 * c, 3, 1, false);
   m.fam1_merge = basic_conv(w, "FAM1.merge", 4 * c, 4 * c, 3, 1, false);
   m.fam2_merge = basic_conv(w, "FAM2.merge", 2 * c, 2 * c, 3, 1, false);
@@ -203,12 +231,11 @@ void Fdd::prepare(int64_t h, int64_t w, Workspace* ws) {
   m.w = w;
   const Shape full{c, h, w}, half{2 * c, h2, w2}, quarter{4 * c, h4, w4};
   // Placement order is the arena layout: keep it.
-  place_or_reshape(ws, m.full_t, full);
-  place_or_reshape(ws, m.aff0_cat, Shape{7 * c, h, w});
+  place_or_reshape(ws, m.full_maps, Shape{4 * c, h, w});
   for (Tensor* t : {&m.half_a, &m.half_b, &m.half_t, &m.scm2_cat, &m.z2}) {
     place_or_reshape(ws, *t, half);
   }
-  place_or_reshape(ws, m.aff1_cat, Shape{7 * c, h2, w2});
+  place_or_reshape(ws, m.aff1_cat, Shape{4 * c, h2, w2});
   for (Tensor* t : {&m.quarter_a, &m.quarter_b, &m.quarter_t, &m.f2, &m.scm1_cat, &m.z4}) {
     place_or_reshape(ws, *t, quarter);
   }
@@ -227,9 +254,12 @@ void Fdd::prepare(int64_t h, int64_t w, Workspace* ws) {
   }
   m.fam2_merge.prepare(half);
   m.fam1_merge.prepare(quarter);
-  m.aff0_conv0.prepare(m.aff0_cat.shape());
+  m.aff0_conv0_full.prepare(full);
+  m.aff0_conv0_half.prepare(half);
+  m.aff0_conv0_quarter.prepare(quarter);
   m.aff0_conv1.prepare(full);
-  m.aff1_conv0.prepare(m.aff1_cat.shape());
+  m.aff1_conv0_half.prepare(Shape{3 * c, h2, w2});
+  m.aff1_conv0_quarter.prepare(quarter);
   m.aff1_conv1.prepare(half);
   m.convs_out0.prepare(quarter);
   m.convs0.prepare(Shape{4 * c, h2, w2});
@@ -254,11 +284,10 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
   m.scm2.forward(m.scm2_cat, m.scm2_t0, m.scm2_t1, m.scm2_t2, m.z2, pool);  // [4,H/2,W/2]
   m.scm1.forward(m.scm1_cat, m.scm1_t0, m.scm1_t1, m.scm1_t2, m.z4, pool);  // [8,H/4,W/4]
 
-  // 3. F0 = res1, written as the first channels of AFF.0's input.
-  const TensorView res1 = channels(m.aff0_cat, 0, c);  // [2,H,W]
-  // Until step 6 fills them, aff0_cat's channels [c, 4c) are free: Encoder.0's scratch.
-  const TensorView enc_a = channels(m.aff0_cat, c, c), enc_t = channels(m.aff0_cat, 2 * c, c),
-                   enc_b = channels(m.aff0_cat, 3 * c, c);
+  // 3. F0 = res1 in full_maps' channels [0, c); Encoder.0's scratch in the three pairs after it.
+  const TensorView res1 = channels(m.full_maps, 0, c);  // [2,H,W]
+  const TensorView enc_a = channels(m.full_maps, c, c), enc_t = channels(m.full_maps, 2 * c, c),
+                   enc_b = channels(m.full_maps, 3 * c, c);
   m.feat_extract0.forward(x, enc_a, pool);
   m.encoder[0].forward(enc_a, enc_t, enc_b, res1, pool);
   if (trace) trace_put(trace, "fdd.F0", res1);
@@ -280,23 +309,30 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
   m.encoder[2].forward(m.quarter_b, m.quarter_t, m.quarter_a, m.f2, pool);  // [8,H/4,W/4]
   if (trace) trace_put(trace, "fdd.F2", m.f2);
 
-  // 6. Cross-scale copies, each into its slice of the AFF inputs.
-  const TensorView z42 = channels(m.aff1_cat, 3 * c, 4 * c);  // [8,H/2,W/2]
+  // 6. The AFFs' 1×1 parts over the lower resolutions (half_a, half_t and quarter_b are free
+  // until step 9, quarter_a and quarter_t until step 8).
+  const TensorView aff0_low = channels(m.half_b, 0, c);  // W·res2 + up(W·F2) of AFF.0 [2,H/2]
+  const TensorView aff0_f2 = channels(m.quarter_t, 0, c);
+  m.aff0_conv0_quarter.forward(m.f2, aff0_f2, pool);
+  m.aff0_conv0_half.forward(res2, aff0_low, pool);
+  add_nearest_up(aff0_f2, 2, Act::kNone, aff0_low, pool);
+  const TensorView aff1_f2 = channels(m.quarter_a, 0, 2 * c);  // W·F2 of AFF.1 [4,H/4]
+  m.aff1_conv0_quarter.forward(m.f2, aff1_f2, pool);
   resize_nearest_down(res1, 2, channels(m.aff1_cat, 0, c), pool);
-  resize_nearest_up(res2, 2, channels(m.aff0_cat, c, 2 * c), pool);
-  resize_nearest_up(m.f2, 2, z42, pool);
-  resize_nearest_up(z42, 2, channels(m.aff0_cat, 3 * c, 4 * c), pool);
 
-  // 7. AFFs, each writing the second half of its decoder level's Convs input.
-  // As at full resolution: once AFF.1's 1×1 conv has read aff1_cat, its channels [0, 4c) are
-  // Convs.0's input.
-  const TensorView dec1_cat = channels(m.aff1_cat, 0, 4 * c);  // [ReLU(fe.3ᵀ), res2']
-  m.aff1_conv0.forward(m.aff1_cat, m.half_t.view(), pool);
+  // 7. AFFs, each writing the second half of its decoder level's Convs input. Once AFF.1's 1×1
+  // has read aff1_cat [½res1, res2], its channels [0, 4c) are Convs.0's input.
+  const TensorView dec1_cat = m.aff1_cat.view();  // [ReLU(fe.3ᵀ), res2']
+  m.aff1_conv0_half.forward(channels(m.aff1_cat, 0, 3 * c), m.half_t.view(), pool);
+  add_nearest_up(aff1_f2, 2, Act::kReLU, m.half_t, pool);
   m.aff1_conv1.forward(m.half_t, channels(dec1_cat, 2 * c, 2 * c), pool);  // res2'
-  // Once AFF.0's 1×1 conv has read aff0_cat, its channels [0, 2c) become Convs.1's input.
-  const TensorView dec2_cat = channels(m.aff0_cat, 0, 2 * c);  // [ReLU(fe.4ᵀ), res1']
-  m.aff0_conv0.forward(m.aff0_cat, m.full_t.view(), pool);
-  m.aff0_conv1.forward(m.full_t, channels(dec2_cat, c, c), pool);  // res1'
+  // AFF.0's 1×1 into full_maps' channels [c, 2c), then res1' into [3c, 4c): Convs.1's input is
+  // [2c, 4c) = [ReLU(fe.4ᵀ), res1'].
+  const TensorView aff0_t = channels(m.full_maps, c, c);
+  const TensorView dec2_cat = channels(m.full_maps, 2 * c, 2 * c);
+  m.aff0_conv0_full.forward(res1, aff0_t, pool);
+  add_nearest_up(aff0_low, 2, Act::kReLU, aff0_t, pool);
+  m.aff0_conv1.forward(aff0_t, channels(dec2_cat, c, c), pool);  // res1'
 
   // 8. Decoder.0 and the structure prior F3.
   m.decoder[0].forward(m.f2, m.quarter_t, m.quarter_a, m.quarter_b, pool);
@@ -310,10 +346,11 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
   m.decoder[1].forward(m.half_a, m.half_t, m.half_b, m.half_a, pool);
   m.feat_extract4.forward(m.half_a, channels(dec2_cat, 0, c), pool);
 
-  // 10. Full-resolution decoder level and the restored image F5.
-  // Decoder.2's maps in aff0_cat's channels [2c, 5c), past Convs.1's input.
-  const TensorView dec_a = channels(m.aff0_cat, 2 * c, c), dec_t = channels(m.aff0_cat, 3 * c, c),
-                   dec_b = channels(m.aff0_cat, 4 * c, c);
+  // 10. Full-resolution decoder level and the restored image F5: Decoder.2's maps in full_maps'
+  // channels [0, 3c) (res1 and AFF.0's 1×1 are dead; Convs.1 reads [2c, 4c) before dec_b is
+  // written).
+  const TensorView dec_a = channels(m.full_maps, 0, c), dec_t = channels(m.full_maps, c, c),
+                   dec_b = channels(m.full_maps, 2 * c, c);
   m.convs1.forward(dec2_cat, dec_a, pool);
   m.decoder[2].forward(dec_a, dec_t, dec_b, dec_a, pool);
   m.feat_extract5.forward(dec_a, f5.view(), pool);
