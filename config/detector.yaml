@@ -11,7 +11,7 @@
 # NODELET_FATAL with the path and the reason, an ERROR diagnostic, and no topics.
 model: ""
 threads: 0                   # [0, 256] engine threads; 0 = all hardware threads
-# precision: the convs' GEMMs in fp32, or bf16 on CPUs with AVX512-BF16 (~1.4x faster frames,
+# precision: the conv and linear GEMMs in fp32, or bf16 on CPUs with AVX512-BF16 (faster frames,
 # AP50 within 0.005 on the blurred benchmark: docs/performance.md); bf16 on a CPU without it is
 # refused with a warning and fp32 is used.
 precision: fp32

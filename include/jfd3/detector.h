@@ -27,8 +27,8 @@ struct DetectorOptions {
   int threads = 0;               // 0 = all hardware threads
   float score_threshold = 0.0f;  // detections below are dropped
   int max_detections = 100;      // top-K after sorting by score (the model gives at most 300)
-  // The convs' GEMMs in float32, or in bf16 on AVX512-BF16 CPUs (faster; the AP it costs on the
-  // blurred benchmark is in docs/performance.md). Unsupported here: the constructor throws.
+  // The conv and linear GEMMs in float32, or in bf16 on AVX512-BF16 CPUs (faster; its AP cost on
+  // the blurred benchmark is in docs/performance.md). Unsupported here: the constructor throws.
   Precision precision = Precision::kFloat32;
   PreprocessOptions preprocess;
 };

@@ -49,7 +49,7 @@ class Jfd3Model {
  public:
   // Throws jfd3::Error naming the file and the first problem (missing file, truncated, wrong
   // format or architecture, a missing or mis-shaped tensor, NaN weights).
-  // `precision`: of the convs' GEMMs (weights.h); kBfloat16 throws on a CPU without AVX512-BF16.
+  // `precision`: of the conv and linear GEMMs (weights.h); kBfloat16 throws without AVX512-BF16.
   static Jfd3Model load(const std::string& path, Precision precision = Precision::kFloat32);
 
   Jfd3Model();

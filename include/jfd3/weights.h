@@ -16,14 +16,16 @@ namespace jfd3 {
 
 constexpr float kBatchNormEps = 1e-5f;  // every nn.BatchNorm2d of the model (spec §0)
 
-// How Conv2d multiplies in its GEMMs (the 1×1 and im2col convs, ~80 % of the model's MACs).
-// kBfloat16 rounds their weights and inputs to bfloat16 and sums in float32 (CPUs with
-// AVX512-BF16 only); every other op stays float32. A property of the loaded weights, so that a
-// model is built for one precision without each module passing it on.
+// How Conv2d and Linear multiply in their GEMMs (the 1×1 and im2col convs and the transformer
+// layers, ~90 % of the model's MACs). kBfloat16 rounds their weights and inputs to bfloat16 and
+// sums in float32 (CPUs with AVX512-BF16 only); every other op stays float32. A property of the
+// loaded weights, so that a model is built for one precision without each module passing it on.
 enum class Precision { kFloat32, kBfloat16 };
 const char* precision_name(Precision p);                      // "fp32", "bf16"
 bool parse_precision(const std::string& name, Precision* p);  // false for an unknown name
 bool precision_supported(Precision p);                        // by this CPU
+// Why this CPU cannot run p ("" when it can): the one wording of every refusal.
+std::string precision_unsupported_reason(Precision p);
 
 class Weights {
  public:

@@ -121,8 +121,7 @@ Jfd3Model& Jfd3Model::operator=(Jfd3Model&&) noexcept = default;
 
 Jfd3Model Jfd3Model::load(const std::string& path, Precision precision) {
   if (!precision_supported(precision)) {
-    throw Error("Jfd3Model", std::string("precision ") + precision_name(precision) +
-                                 " needs a CPU with AVX512-BF16, and this one has none (use fp32)");
+    throw Error("Jfd3Model", precision_unsupported_reason(precision) + " (use fp32)");
   }
   const SafetensorsFile file = SafetensorsFile::load(path);
   Jfd3Model model;

@@ -61,6 +61,12 @@ bool parse_precision(const std::string& name, Precision* p) {
 
 bool precision_supported(Precision p) { return p == Precision::kFloat32 || detail::cpu_has_bf16(); }
 
+std::string precision_unsupported_reason(Precision p) {
+  if (precision_supported(p)) return "";
+  return std::string("precision ") + precision_name(p) +
+         " needs a CPU with AVX512-BF16, and this one has none";
+}
+
 ConvWeights load_conv(const Weights& w, const std::string& conv_name,
                       const std::vector<int64_t>& shape, const std::string& bn_name) {
   ConvWeights out;

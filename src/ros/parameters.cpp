@@ -61,9 +61,7 @@ std::vector<std::string> validate(DetectorParams& p) {
                        d.precision);
     p.precision = d.precision;
   } else if (!jfd3::precision_supported(precision)) {
-    problems.push_back("precision = " + p.precision +
-                       " needs a CPU with AVX512-BF16, and this one has none; using " +
-                       d.precision);
+    problems.push_back(jfd3::precision_unsupported_reason(precision) + "; using " + d.precision);
     p.precision = d.precision;
   }
   check_runtime_fields(p, d, problems);

@@ -34,7 +34,7 @@ const char* kUsage =
     "options:\n"
     "  --model FILE         jfd3 .safetensors model (default: the shipped model)\n"
     "  --threads N          worker threads (default: all cores)\n"
-    "  --precision P        fp32 (default) or bf16: the convs' GEMMs (AVX512-BF16 CPUs)\n"
+    "  --precision P        fp32 (default) or bf16: the conv and linear GEMMs (AVX512-BF16)\n"
     "  --out FILE           COCO results JSON (default: detections.json)\n"
     "  --annotate DIR       also write each frame with its boxes as PNG into DIR\n"
     "  --threshold T        keep detections with score >= T in the JSON (default 0)\n"

@@ -1,8 +1,8 @@
-// The bf16 GEMM path of Conv2d (Precision::kBfloat16): exact against the reference loop run on
-// the same bf16-rounded weights and inputs (the kernel's products of two bf16 are exact in float32,
-// so only the float32 summation order differs), close to the float32 result, and the detector's
-// detections on a real frame close to float32's. Needs an AVX512-BF16 CPU; elsewhere the tests
-// check that bf16 is refused with the reason instead.
+// The bf16 GEMM paths of Conv2d and Linear (Precision::kBfloat16): exact against the reference loop
+// run on the same bf16-rounded weights and inputs (the kernel's products of two bf16 are exact in
+// float32, so only the float32 summation order differs), close to the float32 result, and the
+// detector's detections on a real frame close to float32's. Needs an AVX512-BF16 CPU; elsewhere the
+// tests check that bf16 is refused with the reason instead.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -14,6 +14,7 @@
 #include "jfd3/detector.h"
 #include "jfd3/error.h"
 #include "jfd3/kernels/conv.h"
+#include "jfd3/kernels/linear.h"
 
 namespace {
 
@@ -103,6 +104,77 @@ TEST(GemmBf16, ConvMatchesTheReferenceOnRoundedOperands) {
       EXPECT_LE(worst_vs_float, 1.0) << what.str();
     }
   }
+}
+
+struct LinearCase {
+  int tokens, in, out;
+};
+
+// linear() in bf16 (the token-major kernel): against linear_ref on the rounded operands, and
+// within the rounding bound of the float32 result.
+TEST(GemmBf16, LinearMatchesTheReferenceOnRoundedOperands) {
+  if (!precision_supported(Precision::kBfloat16)) {
+    GTEST_SKIP() << "this CPU has no AVX512-BF16 (RefusedWithoutTheInstructions covers it)";
+  }
+  const LinearCase cases[] = {
+      {1, 32, 4},       // one token: a row block of 1 + 7 zero rows; the smallest bf16 depth
+      {7, 33, 37},      // odd depth (the scalar pair tail), 37 outputs = 32 + 5
+      {300, 128, 288},  // the decoder's sampling linear
+      {300, 512, 128},  // its FFN's second linear: 16-float conversion steps only
+      {45, 1024, 9},    // the deepest the stack block takes
+  };
+  std::mt19937 rng(20261216);
+  for (const LinearCase& c : cases) {
+    for (int threads : {1, 3}) {
+      ThreadPool pool(threads);
+      const Tensor weight = random_tensor(Shape{c.out, c.in}, rng);
+      const Tensor bias = random_tensor(Shape{c.out}, rng);
+      const LinearWeights w = make_linear(weight, bias, Precision::kBfloat16);
+      std::ostringstream what;
+      what << "tokens=" << c.tokens << " in=" << c.in << " out=" << c.out << " threads=" << threads;
+      ASSERT_NE(w.bf16, nullptr) << what.str();
+      const Tensor x = random_tensor(Shape{c.tokens, c.in}, rng);
+      Tensor y(Shape{c.tokens, c.out}), ref_rounded(y.shape()), ref_float(y.shape());
+      linear(x, w, Act::kSiLU, y, pool);
+      linear_ref(rounded(x), make_linear(rounded(weight), bias, Precision::kFloat32), Act::kSiLU,
+                 ref_rounded);
+      linear_ref(x, make_linear(weight, bias, Precision::kFloat32), Act::kSiLU, ref_float);
+      for (int64_t t = 0; t < c.tokens; ++t) {
+        for (int64_t o = 0; o < c.out; ++o) {
+          const int64_t i = t * c.out + o;
+          ASSERT_NEAR(y[i], ref_rounded[i], 1e-4f * std::max(1.0f, std::abs(ref_rounded[i])))
+              << what.str() << " at " << t << ", " << o;
+          double magnitude = 0.0;  // Σ|w|·|x|: the bound of the conv test above
+          for (int64_t k = 0; k < c.in; ++k) {
+            magnitude += std::abs(double(weight[o * c.in + k]) * x[t * c.in + k]);
+          }
+          EXPECT_LE(std::abs(y[i] - ref_float[i]), 1.1 * std::ldexp(magnitude, -8) + 1e-5)
+              << what.str() << " at " << t << ", " << o;
+        }
+      }
+    }
+  }
+}
+
+// Which linears take the bf16 copy: depth ≥ kMinBf16Depth, and slices / stacks keep the precision.
+TEST(GemmBf16, LinearPrecisionFollowsTheWeights) {
+  if (!precision_supported(Precision::kBfloat16)) {
+    GTEST_SKIP() << "this CPU has no AVX512-BF16 (RefusedWithoutTheInstructions covers it)";
+  }
+  std::mt19937 rng(5);
+  const LinearWeights shallow = make_linear(random_tensor(Shape{8, kMinBf16Depth - 1}, rng),
+                                            random_tensor(Shape{8}, rng), Precision::kBfloat16);
+  EXPECT_EQ(shallow.bf16, nullptr);  // the box heads' 4-input layers stay float32
+  const LinearWeights fp32 = make_linear(random_tensor(Shape{8, 64}, rng),
+                                         random_tensor(Shape{8}, rng), Precision::kFloat32);
+  EXPECT_EQ(fp32.bf16, nullptr);
+  const LinearWeights deep = make_linear(random_tensor(Shape{8, 64}, rng),
+                                         random_tensor(Shape{8}, rng), Precision::kBfloat16);
+  ASSERT_NE(deep.bf16, nullptr);
+  EXPECT_NE(slice_linear(deep, 2, 6).bf16, nullptr);
+  EXPECT_NE(stack_linear(deep, fp32).bf16, nullptr);
+  EXPECT_EQ(stack_linear(fp32, deep).bf16, nullptr);
+  EXPECT_EQ(slice_linear(fp32, 0, 4).bf16, nullptr);
 }
 
 TEST(GemmBf16, DirectConvsStayFloat32) {

@@ -4,11 +4,13 @@
 //
 // linear() runs single-threaded Eigen GEMMs per block of tokens (the pool splits T), tiled so that
 // Eigen packs its operands on the stack, and applies bias + activation to the block while it is
-// still in cache. linear_ref is the plain loop of the formula, kept compiled for tests. Neither
-// allocates.
+// still in cache. With weights of Precision::kBfloat16 (and a depth of at least kMinBf16Depth) it
+// runs the bf16 kernel instead (src/core/kernels/gemm_bf16.h, token-major form). linear_ref is the
+// plain loop of the formula, kept compiled for tests. Neither allocates.
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <string>
 
 #include "jfd3/kernels/activation.h"
@@ -17,22 +19,38 @@
 #include "jfd3/weights.h"
 
 namespace jfd3 {
+namespace detail {
+struct Bf16Matrix;
+}
+
+// Layers with fewer inputs stay float32 in bf16 models: the box and LQE heads' first layers
+// (4 and 20 inputs), where rounding the inputs costs accuracy and the MACs are negligible.
+constexpr int64_t kMinBf16Depth = 32;
 
 struct LinearWeights {
   Tensor weight;  // [out, in]
   Tensor bias;    // [out]
+  Precision precision = Precision::kFloat32;
+  // The bf16 copy of `weight` that linear() multiplies with (null: float32). Packed by
+  // make_linear from `weight`, so weights are changed only through the functions below.
+  std::shared_ptr<const detail::Bf16Matrix> bf16;
 
   int64_t in_features() const { return weight.dim(1); }
   int64_t out_features() const { return weight.dim(0); }
 };
 
-// Reads `<name>.weight` [out, in] and `<name>.bias` [out].
+// weight [out, in], bias [out]; packs the bf16 copy when `precision` asks for it and the depth
+// allows (throws on a CPU without AVX512-BF16).
+LinearWeights make_linear(Tensor weight, Tensor bias, Precision precision);
+
+// Reads `<name>.weight` [out, in] and `<name>.bias` [out], in w's precision.
 LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in, int64_t out);
 
-// Rows [begin, end) of a linear (e.g. one of the q / k / v blocks of in_proj).
+// Rows [begin, end) of a linear (e.g. one of the q / k / v blocks of in_proj), in w's precision.
 LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end);
 
-// Two linears over the same input as one: output columns of `a` first, then those of `b`.
+// Two linears over the same input as one: output columns of `a` first, then those of `b` (in a's
+// precision).
 LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b);
 
 // The reference loop. x [T, in], y [T, out] preshaped; y must not alias x.

@@ -46,17 +46,21 @@ MhaWeights load_mha(const Weights& w, const std::string& name, int64_t d, int he
                                  std::to_string(heads) + " heads");
   }
   const Weights s = w.sub(name);
-  LinearWeights in;
-  in.weight = s.get("in_proj_weight", {3 * d, d});
-  in.bias = s.get("in_proj_bias", {3 * d});
+  // The query rows scaled by 1/√(d/heads) before slicing, so the slices (and their bf16 copies)
+  // are final when made.
+  Tensor in_weight = s.get("in_proj_weight", {3 * d, d}), in_bias = s.get("in_proj_bias", {3 * d});
+  const float scale = 1.0f / std::sqrt(float(d / heads));
+  for (int64_t i = 0; i < d * d; ++i) in_weight[i] *= scale;
+  for (int64_t i = 0; i < d; ++i) in_bias[i] *= scale;
+  LinearWeights in;  // float32 here: only its slices multiply
+  in.weight = std::move(in_weight);
+  in.bias = std::move(in_bias);
+  in.precision = s.precision();
   MhaWeights m;
   m.heads = heads;
   m.qk = slice_linear(in, 0, 2 * d);
   m.v = slice_linear(in, 2 * d, 3 * d);
   m.out = load_linear(s, "out_proj", d, d);
-  const float scale = 1.0f / std::sqrt(float(d / heads));
-  for (int64_t i = 0; i < d * d; ++i) m.qk.weight[i] *= scale;
-  for (int64_t i = 0; i < d; ++i) m.qk.bias[i] *= scale;
   return m;
 }
 

@@ -226,8 +226,8 @@ void Conv2d::prepare(const Shape& in) {
   // bf16 for ungrouped GEMMs (the model has no grouped conv that is not depthwise).
   const bool gemm = (algo_ == Algo::kGemm1x1 || algo_ == Algo::kIm2colGemm) && p_.groups == 1;
   if (gemm && w_.precision == Precision::kBfloat16 && bf16_ == nullptr) {
-    if (!detail::cpu_has_bf16()) {
-      throw Error("Conv2d", "bf16 precision needs a CPU with AVX512-BF16, and this one has none");
+    if (!precision_supported(w_.precision)) {
+      throw Error("Conv2d", precision_unsupported_reason(w_.precision));
     }
     bf16_ = std::make_shared<const detail::Bf16Matrix>(
         detail::pack_bf16_weights(w_.weight.data(), g.cout, cin_g * g.kh * g.kw));

@@ -30,17 +30,41 @@ int64_t round_up(int64_t v, int64_t to) { return (v + to - 1) / to * to; }
 
 }  // namespace
 
+void Bf16Matrix::allocate(int64_t count) {
+  storage.assign(static_cast<size_t>(count + 15), 0u);
+  const auto address = reinterpret_cast<uintptr_t>(storage.data());
+  offset = static_cast<int64_t>(((64 - address % 64) % 64) / sizeof(uint32_t));
+}
+
 Bf16Matrix pack_bf16_weights(const float* w, int64_t m, int64_t k) {
   Bf16Matrix out;
   out.rows = m;
   out.depth = k;
   const int64_t kp = out.pair_count(), blocks = (m + kRows - 1) / kRows;
-  out.pairs.assign(static_cast<size_t>(blocks * kp * kRows), 0u);
+  out.allocate(blocks * kp * kRows);
+  uint32_t* pairs = out.pairs();
   for (int64_t r = 0; r < m; ++r) {
     for (int64_t p = 0; p < kp; ++p) {
       const uint32_t lo = to_bf16(w[r * k + 2 * p]);
       const uint32_t hi = 2 * p + 1 < k ? to_bf16(w[r * k + 2 * p + 1]) : 0u;
-      out.pairs[static_cast<size_t>(((r / kRows) * kp + p) * kRows + r % kRows)] = lo | (hi << 16);
+      pairs[((r / kRows) * kp + p) * kRows + r % kRows] = lo | (hi << 16);
+    }
+  }
+  return out;
+}
+
+Bf16Matrix pack_bf16_transposed(const float* w, int64_t n, int64_t k) {
+  Bf16Matrix out;
+  out.rows = n;
+  out.depth = k;
+  const int64_t kp = out.pair_count(), blocks = (n + kCols - 1) / kCols;
+  out.allocate(blocks * kp * kCols);
+  uint32_t* pairs = out.pairs();
+  for (int64_t o = 0; o < n; ++o) {
+    for (int64_t p = 0; p < kp; ++p) {
+      const uint32_t lo = to_bf16(w[o * k + 2 * p]);
+      const uint32_t hi = 2 * p + 1 < k ? to_bf16(w[o * k + 2 * p + 1]) : 0u;
+      pairs[((o / kCols) * kp + p) * kCols + o % kCols] = lo | (hi << 16);
     }
   }
   return out;
@@ -92,7 +116,10 @@ JFD3_BF16_TARGET void pack_x(const float* x, int64_t x_stride, int64_t k, int64_
   }
 }
 
-// Y rows [0, rows) (rows ≤ kRows) × columns [0, cols) (cols ≤ kCols) of one block.
+// Y rows [0, rows) (rows ≤ kRows) × columns [0, cols) (cols ≤ kCols) of one block. The broadcast
+// side's pair p of row r is wb[p · kRows + r] (packed weights) or, kRowMajor, wb[r · kp + p] (token
+// rows converted as they are).
+template <bool kRowMajor>
 JFD3_BF16_TARGET void micro_kernel(const uint32_t* wb, const uint32_t* xb, int64_t kp, int64_t rows,
                                    int64_t cols, float* y, int64_t y_stride) {
   __m512 acc[kRows][2];
@@ -100,9 +127,9 @@ JFD3_BF16_TARGET void micro_kernel(const uint32_t* wb, const uint32_t* xb, int64
   for (int64_t p = 0; p < kp; ++p) {
     const __m512bh x0 = (__m512bh)_mm512_load_si512(xb + p * kCols);
     const __m512bh x1 = (__m512bh)_mm512_load_si512(xb + p * kCols + 16);
-    const uint32_t* wp = wb + p * kRows;
     for (int r = 0; r < kRows; ++r) {
-      const __m512bh wv = (__m512bh)_mm512_set1_epi32(static_cast<int>(wp[r]));
+      const uint32_t pair = kRowMajor ? wb[r * kp + p] : wb[p * kRows + r];
+      const __m512bh wv = (__m512bh)_mm512_set1_epi32(static_cast<int>(pair));
       acc[r][0] = _mm512_dpbf16_ps(acc[r][0], x0, wv);
       acc[r][1] = _mm512_dpbf16_ps(acc[r][1], x1, wv);
     }
@@ -127,11 +154,43 @@ void gemm_bf16(const Bf16Matrix& w, const float* x, int64_t x_stride, int64_t n,
   // Row blocks outside, column blocks inside: a row block's weights (kp · 32 bytes) stay in L1
   // while it meets every packed column block (n · k · 2 bytes, in L2 for the callers' tiles).
   for (int64_t r0 = 0; r0 < w.rows; r0 += kRows) {
-    const uint32_t* wb = w.pairs.data() + (r0 / kRows) * kp * kRows;
+    const uint32_t* wb = w.pairs() + (r0 / kRows) * kp * kRows;
     const int64_t rows = std::min(kRows, w.rows - r0);
     for (int64_t j0 = 0; j0 < n; j0 += kCols) {
-      micro_kernel(wb, xp + (j0 / kCols) * kp * kCols, kp, rows, std::min(kCols, n - j0),
-                   y + r0 * y_stride + j0, y_stride);
+      micro_kernel<false>(wb, xp + (j0 / kCols) * kp * kCols, kp, rows, std::min(kCols, n - j0),
+                          y + r0 * y_stride + j0, y_stride);
+    }
+  }
+}
+
+JFD3_BF16_TARGET void gemm_bf16_rows(const Bf16Matrix& wt, const float* x, int64_t tokens, float* y,
+                                     int64_t y_stride) {
+  const int64_t k = wt.depth, kp = wt.pair_count(), n = wt.rows;
+  // kRows token rows as bf16 pairs, row-major; rows past `tokens` stay zero.
+  alignas(64) uint32_t block[kRows * (kMaxBf16RowsDepth / 2)];
+  for (int64_t t0 = 0; t0 < tokens; t0 += kRows) {
+    const int64_t rows = std::min(kRows, tokens - t0);
+    for (int64_t r = 0; r < kRows; ++r) {
+      uint32_t* dst = block + r * kp;
+      if (r >= rows) {
+        std::fill(dst, dst + kp, 0u);
+        continue;
+      }
+      const float* src = x + (t0 + r) * k;
+      int64_t i = 0;
+      // 16 floats -> 16 bf16 = 8 pairs, low half first, as the packed weights.
+      for (; i + 16 <= k; i += 16) {
+        _mm256_storeu_si256(reinterpret_cast<__m256i*>(dst + i / 2),
+                            (__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(src + i)));
+      }
+      for (; i < k; i += 2) {
+        const uint32_t lo = to_bf16(src[i]), hi = i + 1 < k ? to_bf16(src[i + 1]) : 0u;
+        dst[i / 2] = lo | (hi << 16);
+      }
+    }
+    for (int64_t j0 = 0; j0 < n; j0 += kCols) {
+      micro_kernel<true>(block, wt.pairs() + (j0 / kCols) * kp * kCols, kp, rows,
+                         std::min(kCols, n - j0), y + t0 * y_stride + j0, y_stride);
     }
   }
 }
@@ -141,6 +200,7 @@ void gemm_bf16(const Bf16Matrix& w, const float* x, int64_t x_stride, int64_t n,
 bool cpu_has_bf16() { return false; }
 
 void gemm_bf16(const Bf16Matrix&, const float*, int64_t, int64_t, float*, float*, int64_t) {}
+void gemm_bf16_rows(const Bf16Matrix&, const float*, int64_t, float*, int64_t) {}
 
 #endif
 

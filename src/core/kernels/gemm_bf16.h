@@ -9,6 +9,10 @@
 //   W: blocks of kRows rows, [block][pair p][row r] = (W[r, 2p], W[r, 2p+1]) as two bf16 in one
 //      uint32 (low half first), zero rows past m: the micro-kernel broadcasts one uint32 per row.
 //   X: packed per call into scratch as [column block of kCols][pair p][column], the same pairs.
+//
+// The token-major form for Linear (y[t, :] = Wᵀ x[t, :]) swaps the roles: the weights are the
+// packed column side, Wᵀ as [column block of kCols][pair p][column] (packed once), and each block
+// of token rows is converted to bf16 row by row on the stack, its pairs broadcast.
 #pragma once
 
 #include <cstdint>
@@ -21,9 +25,22 @@ namespace detail {
 bool cpu_has_bf16();
 
 struct Bf16Matrix {
-  std::vector<uint32_t> pairs;
+  Bf16Matrix() = default;
+  Bf16Matrix(Bf16Matrix&&) = default;  // keeps the buffer, so the alignment offset stays right
+  Bf16Matrix& operator=(Bf16Matrix&&) = default;
+  Bf16Matrix(const Bf16Matrix&) = delete;  // a copy's buffer would be aligned differently
+
   int64_t rows = 0, depth = 0;  // m and k of the float matrix
   int64_t pair_count() const { return (depth + 1) / 2; }
+
+  // The packed pairs, 64-byte aligned (the token-major form loads whole cache lines of them).
+  const uint32_t* pairs() const { return storage.data() + offset; }
+  uint32_t* pairs() { return storage.data() + offset; }
+  void allocate(int64_t count);  // zero-filled
+
+ private:
+  std::vector<uint32_t> storage;
+  int64_t offset = 0;
 };
 
 // W [m, k] row-major (row stride k).
@@ -36,6 +53,16 @@ int64_t gemm_bf16_scratch_floats(int64_t k, int64_t n);
 // gemm_bf16_scratch_floats(k, n), 64-byte aligned. Only on a CPU where cpu_has_bf16().
 void gemm_bf16(const Bf16Matrix& w, const float* x, int64_t x_stride, int64_t n, float* scratch,
                float* y, int64_t y_stride);
+
+// The token-major form. W [n, k] row-major (a Linear's [out, in]) packed as the column side;
+// rows = n (the output features), depth = k.
+constexpr int64_t kMaxBf16RowsDepth = 1024;  // the stack block of token rows: 8 · 512 pairs
+Bf16Matrix pack_bf16_transposed(const float* w, int64_t n, int64_t k);
+// Y[t, 0..n) = Σ_i X[t, i] · W[·, i] for t < tokens; X [tokens, k] and Y row-major with row
+// strides k and y_stride; k ≤ kMaxBf16RowsDepth. No scratch: each block of rows is converted on
+// the stack, so concurrent calls share nothing. Only on a CPU where cpu_has_bf16().
+void gemm_bf16_rows(const Bf16Matrix& wt, const float* x, int64_t tokens, float* y,
+                    int64_t y_stride);
 
 }  // namespace detail
 }  // namespace jfd3

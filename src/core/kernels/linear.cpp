@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cstring>
 
+#include "gemm_bf16.h"
 #include "jfd3/error.h"
 
 namespace jfd3 {
@@ -32,12 +33,24 @@ void check(ConstTensorView x, const LinearWeights& w, ConstTensorView y, const c
 
 }  // namespace
 
-LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in, int64_t out) {
+LinearWeights make_linear(Tensor weight, Tensor bias, Precision precision) {
   LinearWeights l;
-  const Weights s = w.sub(name);
-  l.weight = s.get("weight", {out, in});
-  l.bias = s.get("bias", {out});
+  l.weight = std::move(weight);
+  l.bias = std::move(bias);
+  l.precision = precision;
+  const int64_t in = l.in_features();
+  if (precision == Precision::kBfloat16 && in >= kMinBf16Depth && in <= detail::kMaxBf16RowsDepth) {
+    if (!precision_supported(precision))
+      throw Error("linear", precision_unsupported_reason(precision));
+    l.bf16 = std::make_shared<const detail::Bf16Matrix>(
+        detail::pack_bf16_transposed(l.weight.data(), l.out_features(), in));
+  }
   return l;
+}
+
+LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in, int64_t out) {
+  const Weights s = w.sub(name);
+  return make_linear(s.get("weight", {out, in}), s.get("bias", {out}), w.precision());
 }
 
 LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end) {
@@ -46,12 +59,10 @@ LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end) {
                                     ") of " + w.weight.shape().str());
   }
   const int64_t in = w.in_features(), n = end - begin;
-  LinearWeights s;
-  s.weight.reshape(Shape{n, in});
-  s.bias.reshape(Shape{n});
-  std::memcpy(s.weight.data(), w.weight.data() + begin * in, sizeof(float) * n * in);
-  std::memcpy(s.bias.data(), w.bias.data() + begin, sizeof(float) * n);
-  return s;
+  Tensor weight(Shape{n, in}), bias(Shape{n});
+  std::memcpy(weight.data(), w.weight.data() + begin * in, sizeof(float) * n * in);
+  std::memcpy(bias.data(), w.bias.data() + begin, sizeof(float) * n);
+  return make_linear(std::move(weight), std::move(bias), w.precision);
 }
 
 LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b) {
@@ -60,14 +71,12 @@ LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b) {
                                     " read different inputs");
   }
   const int64_t in = a.in_features(), na = a.out_features(), nb = b.out_features();
-  LinearWeights s;
-  s.weight.reshape(Shape{na + nb, in});
-  s.bias.reshape(Shape{na + nb});
-  std::memcpy(s.weight.data(), a.weight.data(), sizeof(float) * na * in);
-  std::memcpy(s.weight.data() + na * in, b.weight.data(), sizeof(float) * nb * in);
-  std::memcpy(s.bias.data(), a.bias.data(), sizeof(float) * na);
-  std::memcpy(s.bias.data() + na, b.bias.data(), sizeof(float) * nb);
-  return s;
+  Tensor weight(Shape{na + nb, in}), bias(Shape{na + nb});
+  std::memcpy(weight.data(), a.weight.data(), sizeof(float) * na * in);
+  std::memcpy(weight.data() + na * in, b.weight.data(), sizeof(float) * nb * in);
+  std::memcpy(bias.data(), a.bias.data(), sizeof(float) * na);
+  std::memcpy(bias.data() + na, b.bias.data(), sizeof(float) * nb);
+  return make_linear(std::move(weight), std::move(bias), a.precision);
 }
 
 void linear_ref(ConstTensorView x, const LinearWeights& w, Act act, TensorView y) {
@@ -87,6 +96,20 @@ void linear(ConstTensorView x, const LinearWeights& w, Act act, TensorView y, Th
   const int64_t tokens = x.dim(0), in = w.in_features(), out = w.out_features();
   const float* bias = w.bias.data();
   const int64_t grain = std::max<int64_t>(1, kMinMacsPerTask / std::max<int64_t>(1, in * out));
+  if (w.bf16 != nullptr) {
+    pool.parallel_for(
+        tokens,
+        [&](int64_t begin, int64_t end) {
+          float* yb = y.data() + begin * out;
+          detail::gemm_bf16_rows(*w.bf16, x.data() + begin * in, end - begin, yb, out);
+          for (int64_t t = 0; t < end - begin; ++t) {
+            for (int64_t o = 0; o < out; ++o) yb[t * out + o] += bias[o];
+          }
+          activate_inplace(act, yb, (end - begin) * out);
+        },
+        grain);
+    return;
+  }
   const int64_t tile = std::max<int64_t>(1, kMaxPackedFloats / in);  // rows of x and of W
   pool.parallel_for(
       tokens,
