@@ -31,7 +31,7 @@ def matched_iou(pred_boxes: Tensor, tgt_boxes: Tensor) -> Tensor:
     """IoU of each matched pair; pred_boxes, tgt_boxes [K, 4] cxcywh -> [K] (detached)."""
     if pred_boxes.numel() == 0:
         return pred_boxes.new_zeros(0)
-    iou, _ = box_iou(box_cxcywh_to_xyxy(pred_boxes.detach()), box_cxcywh_to_xyxy(tgt_boxes))
+    iou, _ = box_iou(box_cxcywh_to_xyxy(pred_boxes.detach(), clamp_size=True), box_cxcywh_to_xyxy(tgt_boxes))
     return torch.diag(iou)
 
 
@@ -200,7 +200,8 @@ class SetCriterion(nn.Module):
         src = out["pred_boxes"][b, q].float()  # [K, 4]
         tgt = torch.cat([t["boxes"][j] for t, (_, j) in zip(targets, indices)]).float()
         l1 = F.l1_loss(src, tgt, reduction="none").sum() / num_boxes
-        giou = (1 - torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(src), box_cxcywh_to_xyxy(tgt)))).sum() / num_boxes
+        giou = (1 - torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(src, clamp_size=True),
+                                                   box_cxcywh_to_xyxy(tgt)))).sum() / num_boxes
         return {"loss_bbox": l1, "loss_giou": giou}
 
     def loss_local(self, out: Dict, targets, indices: Indices, num_boxes: float, up: Tensor, reg_scale: Tensor,

@@ -40,7 +40,8 @@ class HungarianMatcher(nn.Module):
         """One image: logits [Q, C], boxes [Q, 4] cxcywh, tgt_labels [G], tgt_boxes [G, 4] -> [Q, G]."""
         c_class = focal_class_cost(logits.float(), tgt_labels, self.alpha, self.gamma)
         c_bbox = torch.cdist(boxes.float(), tgt_boxes.float(), p=1)
-        c_giou = -generalized_box_iou(box_cxcywh_to_xyxy(boxes.float()), box_cxcywh_to_xyxy(tgt_boxes.float()))
+        c_giou = -generalized_box_iou(box_cxcywh_to_xyxy(boxes.float(), clamp_size=True),
+                                     box_cxcywh_to_xyxy(tgt_boxes.float()))
         cost = self.cost_bbox * c_bbox + self.cost_class * c_class + self.cost_giou * c_giou
         return torch.nan_to_num(cost, nan=1.0)
 

@@ -53,3 +53,19 @@ def test_inverse_sigmoid_is_clipped_logit():
     assert torch.isfinite(edge).all()
     limit = torch.log(torch.tensor(1e-5 / (1 - 1e-5)))
     assert torch.allclose(edge, torch.stack([limit, limit, -limit, -limit]), atol=1e-4)
+
+
+def test_clamped_conversion_takes_inverted_boxes_as_points():
+    # An FDR box whose left and right distances overlap has a negative width (seen in training).
+    inverted = torch.tensor([[0.33, 0.82, -0.04, 0.015]])
+    with pytest.raises(AssertionError):
+        generalized_box_iou(box_cxcywh_to_xyxy(inverted), box_cxcywh_to_xyxy(torch.rand(2, 4) * 0.2 + 0.3))
+    point = box_cxcywh_to_xyxy(inverted, clamp_size=True)
+    assert torch.allclose(point, torch.tensor([[0.33, 0.8125, 0.33, 0.8275]]), atol=1e-6)
+    # A point box has no area: GIoU 0 inside a target (the enclosing box is the target), negative
+    # outside it; finite either way.
+    around, beside = torch.tensor([[0.3, 0.8, 0.4, 0.9]]), torch.tensor([[0.5, 0.8, 0.6, 0.9]])
+    assert generalized_box_iou(point, around).item() == pytest.approx(0.0, abs=1e-6)
+    assert generalized_box_iou(point, beside).item() < -0.1
+    valid = torch.rand(3, 4) * 0.3 + 0.2
+    assert torch.equal(box_cxcywh_to_xyxy(valid, clamp_size=True), box_cxcywh_to_xyxy(valid))

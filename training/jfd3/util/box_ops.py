@@ -13,9 +13,17 @@ import torch
 from torch import Tensor
 
 
-def box_cxcywh_to_xyxy(boxes: Tensor) -> Tensor:
-    """[..., 4] (cx, cy, w, h) -> [..., 4] (x1, y1, x2, y2)."""
+def box_cxcywh_to_xyxy(boxes: Tensor, clamp_size: bool = False) -> Tensor:
+    """[..., 4] (cx, cy, w, h) -> [..., 4] (x1, y1, x2, y2).
+
+    clamp_size: a negative width or height becomes 0 (a point box). The decoder's FDR boxes
+    (distance2bbox) can come out inverted when the left and right distances overlap; the matcher
+    and the box losses take them as empty boxes, as D-FINE does, instead of failing on them. The
+    post-processor keeps them as predicted (the C++ engine does the same).
+    """
     cx, cy, w, h = boxes.unbind(-1)
+    if clamp_size:
+        w, h = w.clamp(min=0.0), h.clamp(min=0.0)
     return torch.stack([cx - 0.5 * w, cy - 0.5 * h, cx + 0.5 * w, cy + 0.5 * h], dim=-1)
 
 
