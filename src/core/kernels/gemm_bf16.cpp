@@ -36,38 +36,36 @@ void Bf16Matrix::allocate(int64_t count) {
   offset = static_cast<int64_t>(((64 - address % 64) % 64) / sizeof(uint32_t));
 }
 
-Bf16Matrix pack_bf16_weights(const float* w, int64_t m, int64_t k) {
+namespace {
+
+// W [m, k] in blocks of `block` rows: [block][pair p][row r % block] = (W[r, 2p], W[r, 2p+1]),
+// zero rows past m. The conv form broadcasts from blocks of kRows rows; the token-major form
+// loads blocks of kCols rows (output features) as vectors.
+Bf16Matrix pack_row_blocks(const float* w, int64_t m, int64_t k, int64_t block) {
   Bf16Matrix out;
   out.rows = m;
   out.depth = k;
-  const int64_t kp = out.pair_count(), blocks = (m + kRows - 1) / kRows;
-  out.allocate(blocks * kp * kRows);
+  const int64_t kp = out.pair_count(), blocks = (m + block - 1) / block;
+  out.allocate(blocks * kp * block);
   uint32_t* pairs = out.pairs();
   for (int64_t r = 0; r < m; ++r) {
     for (int64_t p = 0; p < kp; ++p) {
       const uint32_t lo = to_bf16(w[r * k + 2 * p]);
       const uint32_t hi = 2 * p + 1 < k ? to_bf16(w[r * k + 2 * p + 1]) : 0u;
-      pairs[((r / kRows) * kp + p) * kRows + r % kRows] = lo | (hi << 16);
+      pairs[((r / block) * kp + p) * block + r % block] = lo | (hi << 16);
     }
   }
   return out;
 }
 
+}  // namespace
+
+Bf16Matrix pack_bf16_weights(const float* w, int64_t m, int64_t k) {
+  return pack_row_blocks(w, m, k, kRows);
+}
+
 Bf16Matrix pack_bf16_transposed(const float* w, int64_t n, int64_t k) {
-  Bf16Matrix out;
-  out.rows = n;
-  out.depth = k;
-  const int64_t kp = out.pair_count(), blocks = (n + kCols - 1) / kCols;
-  out.allocate(blocks * kp * kCols);
-  uint32_t* pairs = out.pairs();
-  for (int64_t o = 0; o < n; ++o) {
-    for (int64_t p = 0; p < kp; ++p) {
-      const uint32_t lo = to_bf16(w[o * k + 2 * p]);
-      const uint32_t hi = 2 * p + 1 < k ? to_bf16(w[o * k + 2 * p + 1]) : 0u;
-      pairs[((o / kCols) * kp + p) * kCols + o % kCols] = lo | (hi << 16);
-    }
-  }
-  return out;
+  return pack_row_blocks(w, n, k, kCols);
 }
 
 int64_t gemm_bf16_scratch_floats(int64_t k, int64_t n) {

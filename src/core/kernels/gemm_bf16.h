@@ -58,7 +58,7 @@ void gemm_bf16(const Bf16Matrix& w, const float* x, int64_t x_stride, int64_t n,
 // rows = n (the output features), depth = k.
 constexpr int64_t kMaxBf16RowsDepth = 1024;  // the stack block of token rows: 8 · 512 pairs
 Bf16Matrix pack_bf16_transposed(const float* w, int64_t n, int64_t k);
-// Y[t, 0..n) = Σ_i X[t, i] · W[·, i] for t < tokens; X [tokens, k] and Y row-major with row
+// Y[t, o] = Σ_i X[t, i] · W[o, i] for t < tokens, o < n; X [tokens, k] and Y row-major with row
 // strides k and y_stride; k ≤ kMaxBf16RowsDepth. No scratch: each block of rows is converted on
 // the stack, so concurrent calls share nothing. Only on a CPU where cpu_has_bf16().
 void gemm_bf16_rows(const Bf16Matrix& wt, const float* x, int64_t tokens, float* y,

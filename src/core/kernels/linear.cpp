@@ -40,8 +40,9 @@ LinearWeights make_linear(Tensor weight, Tensor bias, Precision precision) {
   l.precision = precision;
   const int64_t in = l.in_features();
   if (precision == Precision::kBfloat16 && in >= kMinBf16Depth && in <= detail::kMaxBf16RowsDepth) {
-    if (!precision_supported(precision))
+    if (!precision_supported(precision)) {
       throw Error("linear", precision_unsupported_reason(precision));
+    }
     l.bf16 = std::make_shared<const detail::Bf16Matrix>(
         detail::pack_bf16_transposed(l.weight.data(), l.out_features(), in));
   }
