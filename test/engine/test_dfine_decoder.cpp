@@ -156,6 +156,25 @@ TEST(Postprocess, RanksFlatScoresAndDecodesBoxes) {
   EXPECT_EQ(out.size(), 6u);
 }
 
+// FDR can predict an inverted box (w < 0 or h < 0): reported with zero size at its centre,
+// never with x2 < x1.
+TEST(Postprocess, ReportsInvertedBoxesWithZeroSize) {
+  const Tensor logits(Shape{2, 1}, {1.0f, 0.0f});
+  const Tensor boxes(Shape{2, 4}, {0.5f, 0.4f, -0.02f, 0.1f,  //
+                                   0.3f, 0.6f, 0.2f, -0.3f});
+  std::vector<RawDetection> out;
+  postprocess(logits, boxes, 100.0f, 50.0f, 2, out);
+  ASSERT_EQ(out.size(), 2u);
+  EXPECT_FLOAT_EQ(out[0].x1, 50.0f);
+  EXPECT_FLOAT_EQ(out[0].x2, 50.0f);
+  EXPECT_NEAR(out[0].y1, 17.5f, 1e-4f);
+  EXPECT_NEAR(out[0].y2, 22.5f, 1e-4f);
+  EXPECT_NEAR(out[1].x1, 20.0f, 1e-4f);
+  EXPECT_NEAR(out[1].x2, 40.0f, 1e-4f);
+  EXPECT_FLOAT_EQ(out[1].y1, 30.0f);
+  EXPECT_FLOAT_EQ(out[1].y2, 30.0f);
+}
+
 TEST(DfineDecoder, RejectsWrongInput) {
   DfineDecoder dec = load_decoder();
   dec.prepare(8, 10, 4, 5);

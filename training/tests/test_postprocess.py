@@ -50,6 +50,17 @@ def test_multi_class_query_major_index_and_batch():
     assert torch.equal(labels[1], results[1]["labels"]) and torch.allclose(bxs[0], results[0]["boxes"])
 
 
+def test_inverted_boxes_come_out_with_zero_size():
+    # An FDR box with overlapping distances has w < 0 or h < 0; like the C++ engine, the
+    # post-processor reports it at its centre with zero size, never with x2 < x1.
+    logits = torch.tensor([[[1.0], [0.0]]])
+    boxes = torch.tensor([[[0.5, 0.4, -0.02, 0.1], [0.3, 0.6, 0.2, -0.3]]])
+    (res,) = PostProcessor(num_top_queries=300)({"pred_logits": logits, "pred_boxes": boxes},
+                                                torch.tensor([[100, 50]]))
+    assert torch.allclose(res["boxes"], torch.tensor([[50.0, 17.5, 50.0, 22.5], [20.0, 30.0, 40.0, 30.0]]),
+                          atol=1e-4)
+
+
 def test_top_k_is_capped_by_queries_times_classes():
     res = PostProcessor(num_top_queries=300)({"pred_logits": torch.zeros(1, 4, 2), "pred_boxes": torch.rand(1, 4, 4)},
                              torch.tensor([[10, 10]]))

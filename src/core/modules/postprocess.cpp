@@ -4,6 +4,9 @@
 //   top-K of s, K = min(max_detections, Q·C), descending, ties by lower index
 //   label = index mod C, query = index div C
 //   box = (cx − w/2, cy − h/2, cx + w/2, cy + h/2) · (W, H, W, H)   pixels of the image as received
+//   with w, h clamped at 0: FDR can predict an inverted box (left and right distances that
+//   overlap), which is reported as a zero-width (or zero-height) box at its centre, never with
+//   x2 < x1 (jfd3_eval and COCO tools reject negative sizes). The PyTorch model does the same.
 //
 // No NMS and no score threshold. The ranking runs inside `out` itself (every flat index gets an
 // entry, a partial sort brings the best K to the front, then `out` shrinks to K), so once `out`
@@ -48,10 +51,11 @@ void postprocess(ConstTensorView logits, ConstTensorView boxes, float image_w, f
     const int64_t q = flat / c;
     const float* b = boxes.row(q);
     d.class_id = static_cast<int>(flat - q * c);
-    d.x1 = (b[0] - 0.5f * b[2]) * image_w;
-    d.y1 = (b[1] - 0.5f * b[3]) * image_h;
-    d.x2 = (b[0] + 0.5f * b[2]) * image_w;
-    d.y2 = (b[1] + 0.5f * b[3]) * image_h;
+    const float w = std::max(b[2], 0.0f), h = std::max(b[3], 0.0f);
+    d.x1 = (b[0] - 0.5f * w) * image_w;
+    d.y1 = (b[1] - 0.5f * h) * image_h;
+    d.x2 = (b[0] + 0.5f * w) * image_w;
+    d.y2 = (b[1] + 0.5f * h) * image_h;
   }
 
   if (trace != nullptr) {

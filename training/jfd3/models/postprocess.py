@@ -40,7 +40,8 @@ class PostProcessor(nn.Module):
         if self.num_classes is not None and c != self.num_classes:
             raise ValueError(f"PostProcessor built for {self.num_classes} classes got logits with {c}")
         k = min(self.num_top_queries, q * c)
-        xyxy = box_cxcywh_to_xyxy(boxes) * orig_sizes.to(boxes.dtype).repeat(1, 2)[:, None, :]  # [B, Q, 4]
+        # Inverted FDR boxes (negative w or h) come out as zero-size boxes, as in the C++ engine.
+        xyxy = box_cxcywh_to_xyxy(boxes, clamp_size=True) * orig_sizes.to(boxes.dtype).repeat(1, 2)[:, None, :]  # [B, Q, 4]
         scores, index = torch.topk(torch.sigmoid(logits).flatten(1), k, dim=-1)  # [B, K], descending
         # Integer division written out (rather than %) so that it exports as plain ONNX Div/Mul/Sub.
         query = torch.div(index, c, rounding_mode="floor")  # [B, K]

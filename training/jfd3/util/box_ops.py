@@ -18,8 +18,8 @@ def box_cxcywh_to_xyxy(boxes: Tensor, clamp_size: bool = False) -> Tensor:
 
     clamp_size: a negative width or height becomes 0 (a point box). The decoder's FDR boxes
     (distance2bbox) can come out inverted when the left and right distances overlap; the matcher
-    and the box losses take them as empty boxes, as D-FINE does, instead of failing on them. The
-    post-processor keeps them as predicted (the C++ engine does the same).
+    and the box losses take them as empty boxes, as D-FINE does, instead of failing on them, and
+    the post-processor reports them as zero-size boxes (the C++ engine does the same).
     """
     cx, cy, w, h = boxes.unbind(-1)
     if clamp_size:
