@@ -309,8 +309,8 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
   m.encoder[2].forward(m.quarter_b, m.quarter_t, m.quarter_a, m.f2, pool);  // [8,H/4,W/4]
   if (trace) trace_put(trace, "fdd.F2", m.f2);
 
-  // 6. The AFFs' 1×1 parts over the lower resolutions (half_a, half_t and quarter_b are free
-  // until step 9, quarter_a and quarter_t until step 8).
+  // 6. The AFFs' 1×1 parts over the lower resolutions (half_b is free until step 9, quarter_a
+  // and quarter_t until step 8).
   const TensorView aff0_low = channels(m.half_b, 0, c);  // W·res2 + up(W·F2) of AFF.0 [2,H/2]
   const TensorView aff0_f2 = channels(m.quarter_t, 0, c);
   m.aff0_conv0_quarter.forward(m.f2, aff0_f2, pool);
