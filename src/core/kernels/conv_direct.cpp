@@ -1,22 +1,12 @@
 #include "conv_direct.h"
 
 #include <algorithm>
-#include <cstring>
+
+#include "vec8.h"
 
 namespace jfd3 {
 namespace detail {
 namespace {
-
-// GCC/Clang vector extension: 8 floats, one AVX register on x86-64-v3, two NEON registers on
-// aarch64; the compiler picks the instructions, no intrinsics per architecture.
-typedef float V8 __attribute__((vector_size(32)));
-
-inline V8 load8(const float* p) {
-  V8 v;
-  std::memcpy(&v, p, sizeof v);
-  return v;
-}
-inline void store8(float* p, V8 v) { std::memcpy(p, &v, sizeof v); }
 
 // The 8 even-indexed floats of p[0..16): the inputs of 8 adjacent output pixels at stride 2.
 // (__builtin_shufflevector: Clang's, and GCC's since 12.)

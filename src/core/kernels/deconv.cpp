@@ -1,9 +1,9 @@
 #include "jfd3/kernels/deconv.h"
 
 #include <algorithm>
-#include <cstring>
 
 #include "jfd3/error.h"
+#include "vec8.h"
 
 namespace jfd3 {
 namespace {
@@ -22,14 +22,9 @@ int64_t out_size(int64_t n, int stride, int pad, int64_t k, int output_pad) {
 // even and odd on the store; the general gather below would stream a scratch row per tap.
 constexpr int kUp2Block = 4;
 
-typedef float V8 __attribute__((vector_size(32)));  // as in conv_direct.cpp
-
-inline V8 load8(const float* p) {
-  V8 v;
-  std::memcpy(&v, p, sizeof v);
-  return v;
-}
-inline void store8(float* p, V8 v) { std::memcpy(p, &v, sizeof v); }
+using detail::load8;
+using detail::store8;
+using detail::V8;
 
 struct Up2Rows {
   int64_t i[2];  // input rows feeding the output row, with their taps a; n = how many are inside
