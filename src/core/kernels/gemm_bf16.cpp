@@ -26,6 +26,12 @@ uint16_t to_bf16(float f) {
   return static_cast<uint16_t>(u >> 16);
 }
 
+// Elements i and i + 1 of a row of k floats as one bf16 pair, low half first; zero past k.
+uint32_t bf16_pair(const float* row, int64_t i, int64_t k) {
+  const uint32_t lo = to_bf16(row[i]), hi = i + 1 < k ? to_bf16(row[i + 1]) : 0u;
+  return lo | (hi << 16);
+}
+
 int64_t round_up(int64_t v, int64_t to) { return (v + to - 1) / to * to; }
 
 }  // namespace
@@ -50,9 +56,7 @@ Bf16Matrix pack_row_blocks(const float* w, int64_t m, int64_t k, int64_t block) 
   uint32_t* pairs = out.pairs();
   for (int64_t r = 0; r < m; ++r) {
     for (int64_t p = 0; p < kp; ++p) {
-      const uint32_t lo = to_bf16(w[r * k + 2 * p]);
-      const uint32_t hi = 2 * p + 1 < k ? to_bf16(w[r * k + 2 * p + 1]) : 0u;
-      pairs[((r / block) * kp + p) * block + r % block] = lo | (hi << 16);
+      pairs[((r / block) * kp + p) * block + r % block] = bf16_pair(w + r * k, 2 * p, k);
     }
   }
   return out;
@@ -181,10 +185,7 @@ JFD3_BF16_TARGET void gemm_bf16_rows(const Bf16Matrix& wt, const float* x, int64
         _mm256_storeu_si256(reinterpret_cast<__m256i*>(dst + i / 2),
                             (__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(src + i)));
       }
-      for (; i < k; i += 2) {
-        const uint32_t lo = to_bf16(src[i]), hi = i + 1 < k ? to_bf16(src[i + 1]) : 0u;
-        dst[i / 2] = lo | (hi << 16);
-      }
+      for (; i < k; i += 2) dst[i / 2] = bf16_pair(src, i, k);
     }
     for (int64_t j0 = 0; j0 < n; j0 += kCols) {
       micro_kernel<true>(block, wt.pairs() + (j0 / kCols) * kp * kCols, kp, rows,
