@@ -61,18 +61,24 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {24, 24, 5, 1, 1, 24, 9, 50, 2, 2, 2, 2, Act::kReLU},  // depthwise 5x5 stride 1
       {10, 10, 3, 1, 1, 2, 6, 35, 1, 1, 1, 1, Act::kNone},   // 2 groups of 5 -> 5
       {3, 8, 3, 1, 1, 1, 4, 5, 1, 1, 1, 1, Act::kNone},      // narrower than one vector
+      // Two output rows per pass (blocks of one or two channels at stride 1, no dilation): odd
+      // and even heights, grouped, depthwise, a kernel taller than the padding.
+      {4, 4, 3, 1, 1, 2, 11, 37, 1, 1, 1, 1, Act::kSiLU},    // 2 groups of 2 -> 2, 11 rows
+      {2, 2, 3, 1, 1, 1, 8, 27, 1, 1, 1, 1, Act::kReLU},     // 8 rows: pairs only
+      {16, 16, 7, 1, 1, 16, 9, 40, 3, 3, 3, 3, Act::kNone},  // LePE-like 7x7 depthwise
+      {2, 1, 3, 1, 1, 1, 1, 24, 1, 1, 1, 1, Act::kNone},     // one row: no pair
       // The same kernel at stride 2 (it loads 16 floats per 8 outputs and keeps the even ones):
       // 16- and 8-pixel vectors, tails, borders, both parities of the width and the padding.
-      {3, 16, 3, 2, 1, 1, 9, 61, 1, 1, 1, 1, Act::kReLU},     // stem1: 31 = 1+16+8+6
-      {16, 16, 3, 2, 1, 16, 8, 64, 1, 1, 1, 1, Act::kNone},   // depthwise downsample
-      {4, 6, 2, 2, 1, 1, 6, 50, 0, 0, 0, 0, Act::kNone},      // 2x2 s2, no padding
-      {3, 7, 3, 2, 2, 1, 10, 71, 2, 1, 0, 2, Act::kSiLU},     // dilated, asymmetric, 7 = 4+3
-      {2, 4, 3, 2, 1, 1, 11, 39, 1, 1, 1, 1, Act::kReLU},     // UNet downsample, odd sizes
-      {8, 8, 5, 2, 1, 8, 7, 48, 2, 2, 2, 2, Act::kNone},      // depthwise 5x5 s2
+      {3, 16, 3, 2, 1, 1, 9, 61, 1, 1, 1, 1, Act::kReLU},    // stem1: 31 = 1+16+8+6
+      {16, 16, 3, 2, 1, 16, 8, 64, 1, 1, 1, 1, Act::kNone},  // depthwise downsample
+      {4, 6, 2, 2, 1, 1, 6, 50, 0, 0, 0, 0, Act::kNone},     // 2x2 s2, no padding
+      {3, 7, 3, 2, 2, 1, 10, 71, 2, 1, 0, 2, Act::kSiLU},    // dilated, asymmetric, 7 = 4+3
+      {2, 4, 3, 2, 1, 1, 11, 39, 1, 1, 1, 1, Act::kReLU},    // UNet downsample, odd sizes
+      {8, 8, 5, 2, 1, 8, 7, 48, 2, 2, 2, 2, Act::kNone},     // depthwise 5x5 s2
       // im2col at stride 2: zero columns left and right of the copied ones, rows outside.
-      {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},   // stem3-like
-      {24, 12, 3, 2, 2, 1, 15, 21, 2, 0, 1, 3, Act::kSiLU},   // dilated, asymmetric padding
-      {20, 20, 3, 3, 1, 1, 13, 17, 1, 1, 1, 1, Act::kNone},   // stride 3
+      {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},  // stem3-like
+      {24, 12, 3, 2, 2, 1, 15, 21, 2, 0, 1, 3, Act::kSiLU},  // dilated, asymmetric padding
+      {20, 20, 3, 3, 1, 1, 13, 17, 1, 1, 1, 1, Act::kNone},  // stride 3
       // im2col with several column tiles per thread (k = 144: 910 columns a tile).
       {16, 24, 3, 1, 1, 1, 40, 60, 1, 1, 1, 1, Act::kReLU},
   };

@@ -48,62 +48,98 @@ inline void pixel(const float* x, const float* wk, const Dims& g, int64_t i, int
   for (int o = 0; o < B; ++o) out[o][j] = acc[o];
 }
 
-// N vectors of 8 output pixels starting at column j, all taps inside the map's columns.
-template <int B, int N, int S>
-inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, int64_t j,
-                    float* const* out) {
-  V8 acc[B][N];
-  for (int o = 0; o < B; ++o) {
-    for (int n = 0; n < N; ++n) acc[o][n] = V8{};
-  }
-  for (int64_t c = 0; c < g.cin_g; ++c) {
-    for (int64_t a = 0; a < g.kh; ++a) {
-      const int64_t r = i * S - g.pt + a * g.d;
-      if (r < 0 || r >= g.h) continue;
-      const float* xr = x + (c * g.h + r) * g.w + j * S - g.pl;
-      const float* wr = wk + (c * g.kh + a) * g.kw * B;
-      for (int64_t b = 0; b < g.kw; ++b) {
-        V8 xv[N];
-        for (int n = 0; n < N; ++n) xv[n] = load_taps<S>(xr + b * g.d + 8 * S * n);
-        for (int o = 0; o < B; ++o) {
-          const float wv = wr[b * B + o];
-          for (int n = 0; n < N; ++n) acc[o][n] += wv * xv[n];
-        }
+// The taps of one input row into R output rows: at stride 1 without dilation, input row r feeds
+// output row i + q through kernel row a = r − (i − pt) − q; wq[q] is that kernel row's weights, or
+// null where a lies outside [0, kh). acc[q][o][n] is output row i + q, channel o, vector n.
+template <int B, int N, int R, int S>
+inline void row_taps(const float* xr, const float* const* wq, const Dims& g, V8 (*acc)[B][N]) {
+  for (int64_t b = 0; b < g.kw; ++b) {
+    V8 xv[N];
+    for (int n = 0; n < N; ++n) xv[n] = load_taps<S>(xr + b * g.d + 8 * S * n);
+    for (int q = 0; q < R; ++q) {
+      if (wq[q] == nullptr) continue;
+      for (int o = 0; o < B; ++o) {
+        const float wv = wq[q][b * B + o];
+        for (int n = 0; n < N; ++n) acc[q][o][n] += wv * xv[n];
       }
     }
   }
-  for (int o = 0; o < B; ++o) {
-    for (int n = 0; n < N; ++n) store8(out[o] + j + 8 * n, acc[o][n]);
+}
+
+// N vectors of 8 output pixels starting at column j, in R output rows i .. i + R − 1 (R = 2 only
+// at stride 1 without dilation, where the rows share all but one input row), all taps inside the
+// map's columns. Why R = 2: with one or two output channels, one row holds too few independent
+// sums to hide the FMA latency (2 × 2 accumulators against the 8 that two FMA pipes of 4-cycle
+// latency need) and each loaded input vector feeds only B FMAs; two rows double both.
+template <int B, int N, int R, int S>
+inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, int64_t j,
+                    float* const* const* out) {
+  static_assert(R == 1 || (R == 2 && S == 1), "row pairs at stride 1 only");
+  V8 acc[R][B][N];
+  for (int q = 0; q < R; ++q) {
+    for (int o = 0; o < B; ++o) {
+      for (int n = 0; n < N; ++n) acc[q][o][n] = V8{};
+    }
+  }
+  const int64_t row_span = g.kh + R - 1;  // input rows that feed the R output rows (d = 1 if R = 2)
+  for (int64_t c = 0; c < g.cin_g; ++c) {
+    for (int64_t t = 0; t < (R == 1 ? g.kh : row_span); ++t) {
+      const int64_t r = i * S - g.pt + t * (R == 1 ? g.d : 1);
+      if (r < 0 || r >= g.h) continue;
+      const float* wq[R];
+      for (int q = 0; q < R; ++q) {
+        const int64_t a = t - q;
+        wq[q] = a >= 0 && a < g.kh ? wk + (c * g.kh + a) * g.kw * B : nullptr;
+      }
+      row_taps<B, N, R, S>(x + (c * g.h + r) * g.w + j * S - g.pl, wq, g, acc);
+    }
+  }
+  for (int q = 0; q < R; ++q) {
+    for (int o = 0; o < B; ++o) {
+      for (int n = 0; n < N; ++n) store8(out[q][o] + j + 8 * n, acc[q][o][n]);
+    }
   }
 }
 
-// Output row i of a block of B output channels (rows out[0..B)).
-template <int B, int S>
-void block_row(const float* x, const float* wk, const Dims& g, int64_t i, float* const* out) {
+// Output rows i .. i + R − 1 of a block of B output channels (out[q][o]: row i + q of channel o).
+template <int B, int R, int S>
+void block_rows(const float* x, const float* wk, const Dims& g, int64_t i,
+                float* const* const* out) {
   // Vectors of output columns [j, je) whose loads all lie inside the row [0, w): the first input
   // j·S − pl ≥ 0, and the last one loaded, (je − 1)·S + S − 1 − pl + (kw−1)·d, ≤ w − 1 (at stride
   // 2 the odd float after the last tap is loaded too), i.e. je·S − pl + (kw−1)·d ≤ w.
   const int64_t jl = std::min((g.pl + S - 1) / S, g.wo);
   const int64_t jr = std::max(jl, std::min(g.wo, (g.w + g.pl - (g.kw - 1) * g.d) / S));
-  for (int64_t j = 0; j < jl; ++j) pixel<B, S>(x, wk, g, i, j, out);
+  for (int q = 0; q < R; ++q) {
+    for (int64_t j = 0; j < jl; ++j) pixel<B, S>(x, wk, g, i + q, j, out[q]);
+  }
   int64_t j = jl;
-  for (; j + 16 <= jr; j += 16) vectors<B, 2, S>(x, wk, g, i, j, out);
-  for (; j + 8 <= jr; j += 8) vectors<B, 1, S>(x, wk, g, i, j, out);
-  for (; j < g.wo; ++j) pixel<B, S>(x, wk, g, i, j, out);
+  for (; j + 16 <= jr; j += 16) vectors<B, 2, R, S>(x, wk, g, i, j, out);
+  for (; j + 8 <= jr; j += 8) vectors<B, 1, R, S>(x, wk, g, i, j, out);
+  for (int q = 0; q < R; ++q) {
+    for (int64_t t = j; t < g.wo; ++t) pixel<B, S>(x, wk, g, i + q, t, out[q]);
+  }
 }
 
+// Rows i .. i + rows − 1 of a block of nb channels (rows = 2 only where conv2d_direct pairs rows).
 template <int S>
-void block_row_n(int nb, const float* x, const float* wk, const Dims& g, int64_t i,
-                 float* const* out) {
+void block_rows_n(int nb, int rows, const float* x, const float* wk, const Dims& g, int64_t i,
+                  float* const* const* out) {
+  if (rows == 2) {
+    if constexpr (S == 1) {
+      if (nb == 2) return block_rows<2, 2, 1>(x, wk, g, i, out);
+      return block_rows<1, 2, 1>(x, wk, g, i, out);
+    }
+  }
   switch (nb) {
     case 4:
-      return block_row<4, S>(x, wk, g, i, out);
+      return block_rows<4, 1, S>(x, wk, g, i, out);
     case 3:
-      return block_row<3, S>(x, wk, g, i, out);
+      return block_rows<3, 1, S>(x, wk, g, i, out);
     case 2:
-      return block_row<2, S>(x, wk, g, i, out);
+      return block_rows<2, 1, S>(x, wk, g, i, out);
     default:
-      return block_row<1, S>(x, wk, g, i, out);
+      return block_rows<1, 1, S>(x, wk, g, i, out);
   }
 }
 
@@ -139,9 +175,8 @@ Tensor pack_direct_weights(const Tensor& weight, int groups) {
   return packed;
 }
 
-void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed,
-                      const float* bias, const Conv2dParams& p, const Epilogue& epi, TensorView y,
-                      ThreadPool& pool) {
+void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed, const float* bias,
+                   const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool) {
   Dims g;
   g.cin_g = weight.dim(1);
   g.h = x.dim(1);
@@ -156,27 +191,38 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
   const int64_t cout = weight.dim(0), cout_g = cout / p.groups, taps = g.kh * g.kw;
   const int64_t blocks_per_group = (cout_g + kDirectBlock - 1) / kDirectBlock;
   const int64_t blocks = p.groups * blocks_per_group, hw = g.ho * g.wo;
-  // One task per (block, output row); rows of a block are independent, so any split over
-  // threads gives the same result.
+  // Blocks of one or two output channels run two output rows per pass where the rows share their
+  // input rows (stride 1, no dilation); see vectors().
+  const int64_t rows_per_task = p.stride_h == 1 && g.d == 1 && cout_g <= 2 ? 2 : 1;
+  const int64_t row_tasks = (g.ho + rows_per_task - 1) / rows_per_task;
+  // One task per (block, group of output rows); rows are independent and each sums its taps in the
+  // same order whatever the grouping, so any split over threads gives the same result.
   pool.parallel_for(
-      blocks * g.ho,
+      blocks * row_tasks,
       [&](int64_t begin, int64_t end) {
         for (int64_t t = begin; t < end; ++t) {
-          const int64_t blk = t / g.ho, i = t % g.ho;
+          const int64_t blk = t / row_tasks, i = (t % row_tasks) * rows_per_task;
+          const int rows = static_cast<int>(std::min(rows_per_task, g.ho - i));
           const int64_t grp = blk / blocks_per_group, o0 = (blk % blocks_per_group) * kDirectBlock;
           const int nb = static_cast<int>(std::min<int64_t>(kDirectBlock, cout_g - o0));
           const int64_t o_first = grp * cout_g + o0;
           const float* xg = x.data() + grp * g.cin_g * g.h * g.w;
           const float* wk = packed.data() + (grp * cout_g + o0) * g.cin_g * taps;
-          float* out[kDirectBlock];
-          for (int o = 0; o < nb; ++o) out[o] = y.data() + (o_first + o) * hw + i * g.wo;
-          const float* bb = bias + o_first;
-          if (p.stride_h == 2) {
-            block_row_n<2>(nb, xg, wk, g, i, out);
-          } else {
-            block_row_n<1>(nb, xg, wk, g, i, out);
+          float* out_rows[2][kDirectBlock];
+          float* const* out[2] = {out_rows[0], out_rows[1]};
+          for (int q = 0; q < rows; ++q) {
+            for (int o = 0; o < nb; ++o)
+              out_rows[q][o] = y.data() + (o_first + o) * hw + (i + q) * g.wo;
           }
-          for (int o = 0; o < nb; ++o) finish_row(epi, bb[o], out[o], g.wo);
+          if (p.stride_h == 2) {
+            block_rows_n<2>(nb, rows, xg, wk, g, i, out);
+          } else {
+            block_rows_n<1>(nb, rows, xg, wk, g, i, out);
+          }
+          const float* bb = bias + o_first;
+          for (int q = 0; q < rows; ++q) {
+            for (int o = 0; o < nb; ++o) finish_row(epi, bb[o], out_rows[q][o], g.wo);
+          }
         }
       },
       4);
