@@ -117,6 +117,43 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
   }
 }
 
+// forward_add (a residual block's skip, added in the direct kernel's output pass and after the
+// other algorithms) equals forward() followed by the add, to the bit, whatever the algorithm.
+TEST(Conv2d, ForwardAddEqualsForwardThenAdd) {
+  const Case cases[] = {
+      {2, 2, 3, 1, 1, 1, 11, 37, 1, 1, 1, 1, Act::kNone},     // direct, row pairs, odd height
+      {4, 4, 3, 1, 1, 1, 9, 30, 1, 1, 1, 1, Act::kReLU},      // direct, one row per pass
+      {8, 8, 3, 2, 1, 1, 12, 26, 1, 1, 1, 1, Act::kNone},     // direct, stride 2
+      {16, 16, 3, 1, 1, 16, 10, 21, 1, 1, 1, 1, Act::kNone},  // depthwise
+      {40, 36, 1, 1, 1, 1, 7, 9, 0, 0, 0, 0, Act::kSiLU},     // 1x1 GEMM
+      {21, 21, 3, 1, 1, 1, 10, 9, 1, 1, 1, 1, Act::kNone},    // im2col
+  };
+  std::mt19937 rng(20261217);
+  for (const Case& c : cases) {
+    for (int threads : {1, 3}) {
+      ThreadPool pool(threads);
+      ConvWeights w;
+      w.weight = random_tensor(Shape{c.cout, c.cin / c.groups, c.k, c.k}, rng);
+      w.bias = random_tensor(Shape{c.cout}, rng);
+      Conv2dParams p = Conv2dParams::same(c.pt, c.stride, c.groups);
+      Conv2d conv(w, p, Epilogue{c.act, 1.0f, 0.0f});
+      const Tensor x = random_tensor(Shape{c.cin, c.h, c.w}, rng);
+      conv.prepare(x.shape());
+      const Tensor residual = random_tensor(conv.output_shape(x.shape()), rng);
+      Tensor expected, y(residual.shape());
+      conv.forward(x, expected, pool);
+      for (int64_t i = 0; i < expected.numel(); ++i) expected[i] += residual[i];
+      conv.forward_add(x, residual, y, pool);
+      for (int64_t i = 0; i < y.numel(); ++i) {
+        ASSERT_EQ(y[i], expected[i]) << describe(c) << " threads=" << threads
+                                     << " algo=" << static_cast<int>(conv.algo()) << " at " << i;
+      }
+      Tensor wrong(Shape{c.cout, 1, 1});
+      EXPECT_THROW(conv.forward_add(x, wrong, y, pool), jfd3::Error) << describe(c);
+    }
+  }
+}
+
 TEST(Conv2d, RejectsMismatchedInput) {
   ConvWeights w;
   w.weight = Tensor(Shape{4, 3, 3, 3});

@@ -61,6 +61,11 @@ class Conv2d {
   // x must have the prepared shape; y is reshaped to output_shape (no allocation once prepared).
   void forward(ConstTensorView x, Tensor& y, ThreadPool& pool) const;
   void forward(ConstTensorView x, TensorView y, ThreadPool& pool) const;
+  // y = forward(x) + residual (a residual block's skip), residual of y's shape, not aliasing y.
+  // The direct kernel adds it in its output pass, so the sum costs no extra pass over the map;
+  // the other algorithms add it afterwards. Same rounding as forward() then add_inplace().
+  void forward_add(ConstTensorView x, ConstTensorView residual, TensorView y,
+                   ThreadPool& pool) const;
 
   int64_t out_channels() const { return w_.weight.dim(0); }
   Algo algo() const { return algo_; }

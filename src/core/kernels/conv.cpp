@@ -7,6 +7,7 @@
 #include "conv_direct.h"
 #include "gemm_bf16.h"
 #include "jfd3/error.h"
+#include "jfd3/kernels/elementwise.h"
 
 namespace jfd3 {
 namespace {
@@ -238,6 +239,20 @@ void Conv2d::prepare(const Shape& in) {
 void Conv2d::forward(ConstTensorView x, Tensor& y, ThreadPool& pool) const {
   y.reshape(output_shape(x.shape()));
   forward(x, y.view(), pool);
+}
+
+void Conv2d::forward_add(ConstTensorView x, ConstTensorView residual, TensorView y,
+                         ThreadPool& pool) const {
+  if (residual.shape() != y.shape()) {
+    throw Error("Conv2d", "residual " + residual.shape().str() + " but output " + y.shape().str());
+  }
+  if (fast_direct_ && x.shape() == prepared_) {
+    detail::conv2d_direct(x, w_.weight, packed_, w_.bias.data(), p_, epi_, y, pool,
+                          residual.data());
+    return;
+  }
+  forward(x, y, pool);  // checks x against the prepared shape
+  add_inplace(y, residual, pool);
 }
 
 void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {

@@ -176,7 +176,8 @@ Tensor pack_direct_weights(const Tensor& weight, int groups) {
 }
 
 void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed, const float* bias,
-                   const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool) {
+                   const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool,
+                   const float* residual) {
   Dims g;
   g.cin_g = weight.dim(1);
   g.h = x.dim(1);
@@ -221,7 +222,14 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
           }
           const float* bb = bias + o_first;
           for (int q = 0; q < rows; ++q) {
-            for (int o = 0; o < nb; ++o) finish_row(epi, bb[o], out_rows[q][o], g.wo);
+            for (int o = 0; o < nb; ++o) {
+              float* row = out_rows[q][o];
+              finish_row(epi, bb[o], row, g.wo);
+              if (residual != nullptr) {
+                const float* r = residual + (row - y.data());
+                for (int64_t k = 0; k < g.wo; ++k) row[k] += r[k];
+              }
+            }
           }
         }
       },

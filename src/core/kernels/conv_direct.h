@@ -1,7 +1,7 @@
 // Conv2d's register-blocked direct kernel for stride-1 and stride-2 convolutions with few channels
 // per group (the MIMO-UNet's 2–14-channel convs at full resolution and its stride-2 downsampling,
-// the stem's first conv, the depthwise convs and the backbone's depthwise downsampling). Internal to
-// jfd3_core: Conv2d picks it and tests compare Conv2d against conv2d_ref.
+// the stem's first conv, the depthwise convs and the backbone's depthwise downsampling). Internal
+// to jfd3_core: Conv2d picks it and tests compare Conv2d against conv2d_ref.
 //
 // Why: the simple direct loop adds one tap at a time into the output row, i.e. it loads and
 // stores every output value cin·kh·kw times. Here up to four output channels × 16 pixels stay in
@@ -26,15 +26,16 @@ constexpr int kDirectBlock = 4;
 // group) as [block][c][a][b][o in block], so the taps of one input value are adjacent.
 Tensor pack_direct_weights(const Tensor& weight, int groups);
 
-// y = epi(conv(x) + bias) for stride 1 or 2 (the same in both directions: supports_direct), any
-// padding, dilation and groups. x [Cin, H, W], y preshaped [Cout, Ho, Wo]. packed from
+// y = epi(conv(x) + bias) [+ residual] for stride 1 or 2 (the same in both directions:
+// supports_direct), any padding, dilation and groups. x [Cin, H, W], y preshaped [Cout, Ho, Wo],
+// residual null or [Cout, Ho, Wo] (added to each output row after the epilogue). packed from
 // pack_direct_weights.
 inline bool supports_direct(const Conv2dParams& p) {
   return p.stride_h == p.stride_w && (p.stride_h == 1 || p.stride_h == 2);
 }
-void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed,
-                      const float* bias, const Conv2dParams& p, const Epilogue& epi, TensorView y,
-                      ThreadPool& pool);
+void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed, const float* bias,
+                   const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool,
+                   const float* residual = nullptr);
 
 }  // namespace detail
 }  // namespace jfd3

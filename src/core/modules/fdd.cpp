@@ -22,6 +22,8 @@
 // parts are convolved at their own resolution and added while upsampling (add_nearest_up). At
 // 640×512 that saves writing and reading twelve full-resolution channels. All convs have bias
 // and no norm; every conv here is tiny (≤ 8·8·9 MACs per pixel), so Conv2d runs its direct loop.
+// Every skip (the ResBlocks', FAM's, F3's and F5's "+") is added in its conv's output pass
+// (Conv2d::forward_add): no separate pass over the map, no extra hand-off to the pool.
 #include "jfd3/modules/fdd.h"
 
 #include <string>
@@ -86,8 +88,7 @@ struct ResBlock {
   // out = x + conv2(ReLU(conv1(x))); tmp is scratch of x's shape; out must not alias x.
   void forward(ConstTensorView x, TensorView tmp, TensorView out, ThreadPool& pool) const {
     conv1.forward(x, tmp, pool);
-    conv2.forward(tmp, out, pool);
-    add_inplace(out, x, pool);
+    conv2.forward_add(tmp, x, out, pool);  // the skip is added in conv2's output pass
   }
 };
 
@@ -296,16 +297,14 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
   const TensorView res2 = channels(m.aff1_cat, c, 2 * c);  // [4,H/2,W/2]
   m.feat_extract1.forward(res1, m.half_a, pool);
   multiply(m.half_a, m.z2, m.half_t, pool);
-  m.fam2_merge.forward(m.half_t, m.half_b.view(), pool);
-  add_inplace(m.half_b, m.half_a, pool);
+  m.fam2_merge.forward_add(m.half_t, m.half_a, m.half_b, pool);
   m.encoder[1].forward(m.half_b, m.half_t, m.half_a, res2, pool);
   if (trace) trace_put(trace, "fdd.F1", res2);
 
   // 5. F2 = Encoder.2(FAM1(fe.2(res2), z4)).
   m.feat_extract2.forward(res2, m.quarter_a, pool);
   multiply(m.quarter_a, m.z4, m.quarter_t, pool);
-  m.fam1_merge.forward(m.quarter_t, m.quarter_b.view(), pool);
-  add_inplace(m.quarter_b, m.quarter_a, pool);
+  m.fam1_merge.forward_add(m.quarter_t, m.quarter_a, m.quarter_b, pool);
   m.encoder[2].forward(m.quarter_b, m.quarter_t, m.quarter_a, m.f2, pool);  // [8,H/4,W/4]
   if (trace) trace_put(trace, "fdd.F2", m.f2);
 
@@ -336,8 +335,7 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
 
   // 8. Decoder.0 and the structure prior F3.
   m.decoder[0].forward(m.f2, m.quarter_t, m.quarter_a, m.quarter_b, pool);
-  m.convs_out0.forward(m.quarter_b, f3.view(), pool);
-  add_inplace(f3, x4, pool);
+  m.convs_out0.forward_add(m.quarter_b, x4, f3, pool);
   if (trace) trace_put(trace, "fdd.F3", f3);
   m.feat_extract3.forward(m.quarter_b, channels(dec1_cat, 0, 2 * c), pool);
 
@@ -353,8 +351,7 @@ void Fdd::forward(ConstTensorView x, Tensor& f5, Tensor& f3, ThreadPool& pool, T
                    dec_b = channels(m.full_maps, 2 * c, c);
   m.convs1.forward(dec2_cat, dec_a, pool);
   m.decoder[2].forward(dec_a, dec_t, dec_b, dec_a, pool);
-  m.feat_extract5.forward(dec_a, f5.view(), pool);
-  add_inplace(f5, x, pool);
+  m.feat_extract5.forward_add(dec_a, x, f5, pool);
   if (trace) trace_put(trace, "fdd.F5", f5);
 }
 
