@@ -34,6 +34,13 @@ Tensor random_tensor(Shape s, std::mt19937& rng) {
   return t;
 }
 
+ConvWeights random_weights(const Case& c, std::mt19937& rng) {
+  ConvWeights w;
+  w.weight = random_tensor(Shape{c.cout, c.cin / c.groups, c.k, c.k}, rng);
+  w.bias = random_tensor(Shape{c.cout}, rng);
+  return w;
+}
+
 TEST(Conv2d, MatchesReferenceOverSweptShapes) {
   const Case cases[] = {
       {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},    // stem1-like: direct, stride 2
@@ -86,9 +93,7 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
   for (const Case& c : cases) {
     for (int threads : {1, 3}) {
       ThreadPool pool(threads);
-      ConvWeights w;
-      w.weight = random_tensor(Shape{c.cout, c.cin / c.groups, c.k, c.k}, rng);
-      w.bias = random_tensor(Shape{c.cout}, rng);
+      const ConvWeights w = random_weights(c, rng);
       Conv2dParams p;
       p.stride_h = p.stride_w = c.stride;
       p.dilation = c.dilation;
@@ -132,9 +137,7 @@ TEST(Conv2d, ForwardAddEqualsForwardThenAdd) {
   for (const Case& c : cases) {
     for (int threads : {1, 3}) {
       ThreadPool pool(threads);
-      ConvWeights w;
-      w.weight = random_tensor(Shape{c.cout, c.cin / c.groups, c.k, c.k}, rng);
-      w.bias = random_tensor(Shape{c.cout}, rng);
+      const ConvWeights w = random_weights(c, rng);
       Conv2dParams p = Conv2dParams::same(c.pt, c.stride, c.groups);
       Conv2d conv(w, p, Epilogue{c.act, 1.0f, 0.0f});
       const Tensor x = random_tensor(Shape{c.cin, c.h, c.w}, rng);
