@@ -81,10 +81,11 @@ inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, i
       for (int n = 0; n < N; ++n) acc[q][o][n] = V8{};
     }
   }
-  const int64_t row_span = g.kh + R - 1;  // input rows that feed the R output rows (d = 1 if R = 2)
+  // Input rows i·S − pt + t·d, t < kh + R − 1, feed the R output rows (d = 1 where R = 2); with
+  // R = 1, t is the kernel row itself.
   for (int64_t c = 0; c < g.cin_g; ++c) {
-    for (int64_t t = 0; t < (R == 1 ? g.kh : row_span); ++t) {
-      const int64_t r = i * S - g.pt + t * (R == 1 ? g.d : 1);
+    for (int64_t t = 0; t < g.kh + R - 1; ++t) {
+      const int64_t r = i * S - g.pt + t * g.d;
       if (r < 0 || r >= g.h) continue;
       const float* wq[R];
       for (int q = 0; q < R; ++q) {
