@@ -38,6 +38,8 @@ class Weights {
     return Weights(*file_, key(name) + ".", precision_);
   }
   Precision precision() const { return precision_; }
+  // The same tensors read for another precision (parts combined before they are packed).
+  Weights with_precision(Precision p) const { return Weights(*file_, prefix_, p); }
   std::string key(const std::string& name) const { return prefix_ + name; }
   const std::string& prefix() const { return prefix_; }
   bool has(const std::string& name) const { return file_->contains(key(name)); }

@@ -171,10 +171,50 @@ TEST(GemmBf16, LinearPrecisionFollowsTheWeights) {
   const LinearWeights deep = make_linear(random_tensor(Shape{8, 64}, rng),
                                          random_tensor(Shape{8}, rng), Precision::kBfloat16);
   ASSERT_NE(deep.bf16, nullptr);
-  EXPECT_NE(slice_linear(deep, 2, 6).bf16, nullptr);
-  EXPECT_NE(stack_linear(deep, fp32).bf16, nullptr);
-  EXPECT_EQ(stack_linear(fp32, deep).bf16, nullptr);
-  EXPECT_EQ(slice_linear(fp32, 0, 4).bf16, nullptr);
+  // A packed linear keeps only the bf16 copy (the RSS of a bf16 model); its size stays known.
+  EXPECT_EQ(deep.weight.rank(), 0);
+  EXPECT_EQ(deep.in_features(), 64);
+  EXPECT_EQ(deep.out_features(), 8);
+  EXPECT_EQ(shallow.weight.shape(), (Shape{8, kMinBf16Depth - 1}));
+  // Slicing and stacking read float32 rows: made in the precision asked for, refused once packed.
+  EXPECT_NE(slice_linear(fp32, 2, 6, Precision::kBfloat16).bf16, nullptr);
+  EXPECT_NE(stack_linear(fp32, fp32, Precision::kBfloat16).bf16, nullptr);
+  EXPECT_EQ(slice_linear(fp32, 0, 4, Precision::kFloat32).bf16, nullptr);
+  EXPECT_THROW(slice_linear(deep, 2, 6, Precision::kBfloat16), jfd3::Error);
+  EXPECT_THROW(stack_linear(fp32, deep, Precision::kBfloat16), jfd3::Error);
+}
+
+// The bf16 GEMM keeps only its packed weights; preparing for another input size afterwards
+// (a camera that changes resolution) still runs, on the same packed copy.
+TEST(GemmBf16, ConvReleasesItsFloatWeightsAndPreparesAgain) {
+  if (!precision_supported(Precision::kBfloat16)) {
+    GTEST_SKIP() << "this CPU has no AVX512-BF16 (RefusedWithoutTheInstructions covers it)";
+  }
+  std::mt19937 rng(8);
+  ThreadPool pool(2);
+  ConvWeights w;
+  w.weight = random_tensor(Shape{24, 16, 3, 3}, rng);
+  w.bias = random_tensor(Shape{24}, rng);
+  w.precision = Precision::kBfloat16;
+  const Conv2dParams p = Conv2dParams::same(1, 2);
+  Conv2d conv(w, p);
+  ASSERT_EQ(conv.weights().weight.rank(), 4);  // not yet prepared
+  Tensor y;
+  for (const Shape& in : {Shape{16, 12, 10}, Shape{16, 7, 20}}) {
+    const Tensor x = random_tensor(in, rng);
+    conv.prepare(x.shape());
+    ASSERT_TRUE(conv.runs_bf16());
+    EXPECT_EQ(conv.weights().weight.rank(), 0);
+    conv.forward(x, y, pool);
+    ConvWeights wr = w;
+    wr.weight = rounded(w.weight);
+    Tensor ref(y.shape());
+    conv2d_ref(rounded(x), wr, p, Epilogue{}, ref);
+    for (int64_t i = 0; i < y.numel(); ++i) {
+      ASSERT_NEAR(y[i], ref[i], 1e-4f * std::max(1.0f, std::abs(ref[i])))
+          << in.str() << " at " << i;
+    }
+  }
 }
 
 TEST(GemmBf16, DirectConvsStayFloat32) {

@@ -62,14 +62,14 @@ TEST(Linear, MatchesReferenceOverSweptShapes) {
 TEST(Linear, SliceAndStack) {
   std::mt19937 rng(1);
   const LinearWeights a = random_linear(9, 5, rng), b = random_linear(9, 3, rng);
-  const LinearWeights s = stack_linear(a, b);
+  const LinearWeights s = stack_linear(a, b, Precision::kFloat32);
   ASSERT_EQ(s.weight.shape(), (Shape{8, 9}));
   const Tensor x = random_tensor(Shape{4, 9}, rng);
   Tensor ys(Shape{4, 8}), ya(Shape{4, 5}), yb(Shape{4, 3}), yback(Shape{4, 3});
   linear_ref(x, s, Act::kNone, ys);
   linear_ref(x, a, Act::kNone, ya);
   linear_ref(x, b, Act::kNone, yb);
-  linear_ref(x, slice_linear(s, 5, 8), Act::kNone, yback);
+  linear_ref(x, slice_linear(s, 5, 8, Precision::kFloat32), Act::kNone, yback);
   for (int64_t t = 0; t < 4; ++t) {
     for (int64_t o = 0; o < 5; ++o) EXPECT_EQ(ys[t * 8 + o], ya[t * 5 + o]);
     for (int64_t o = 0; o < 3; ++o) {
@@ -77,8 +77,8 @@ TEST(Linear, SliceAndStack) {
       EXPECT_EQ(yback[t * 3 + o], yb[t * 3 + o]);
     }
   }
-  EXPECT_THROW(slice_linear(s, 6, 9), jfd3::Error);
-  EXPECT_THROW(stack_linear(a, random_linear(8, 2, rng)), jfd3::Error);
+  EXPECT_THROW(slice_linear(s, 6, 9, Precision::kFloat32), jfd3::Error);
+  EXPECT_THROW(stack_linear(a, random_linear(8, 2, rng), Precision::kFloat32), jfd3::Error);
 }
 
 TEST(Linear, RejectsMismatchedShapes) {

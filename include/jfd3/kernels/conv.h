@@ -10,8 +10,9 @@
 // otherwise). im2col runs one column tile at a time in the thread pool's per-thread scratch
 // (ThreadPool::scratch), so a conv holds no per-size buffer and forward() allocates nothing once
 // the pool's scratch has grown on the first frame. With weights of Precision::kBfloat16 the two
-// GEMM algorithms run the bf16 kernel (src/core/kernels/gemm_bf16.h); the direct loops stay
-// float32. conv2d_ref is the plain loop of the formula above, kept compiled for tests.
+// GEMM algorithms run the bf16 kernel (src/core/kernels/gemm_bf16.h) and keep only its bf16
+// copy of the weights; the direct loops stay float32. conv2d_ref is the plain loop of the formula
+// above, kept compiled for tests.
 #pragma once
 
 #include <cstdint>
@@ -71,6 +72,7 @@ class Conv2d {
   Algo algo() const { return algo_; }
   // Whether forward() runs the bf16 GEMM (bf16 weights and a GEMM algorithm, once prepared).
   bool runs_bf16() const { return bf16_ != nullptr; }
+  // The float32 weight is empty once prepare() has packed the bf16 copy (bf16 GEMMs only).
   const ConvWeights& weights() const { return w_; }
   const Conv2dParams& params() const { return p_; }
   const Epilogue& epilogue() const { return epi_; }
@@ -78,6 +80,7 @@ class Conv2d {
 
  private:
   ConvWeights w_;
+  Shape weight_shape_;  // w_.weight's, kept when the bf16 GEMM releases the float32 copy
   Conv2dParams p_;
   Epilogue epi_;
   Algo algo_ = Algo::kIm2colGemm;

@@ -28,30 +28,31 @@ struct Bf16Matrix;
 constexpr int64_t kMinBf16Depth = 32;
 
 struct LinearWeights {
-  Tensor weight;  // [out, in]
+  Tensor weight;  // [out, in]; empty when bf16 is set (the packed copy is the only one kept)
   Tensor bias;    // [out]
   Precision precision = Precision::kFloat32;
-  // The bf16 copy of `weight` that linear() multiplies with (null: float32). Packed by
-  // make_linear from `weight`, so weights are changed only through the functions below.
+  // The bf16 copy of the weight that linear() multiplies with (null: float32). Packed by
+  // make_linear, so weights are changed only through the functions below.
   std::shared_ptr<const detail::Bf16Matrix> bf16;
 
-  int64_t in_features() const { return weight.dim(1); }
-  int64_t out_features() const { return weight.dim(0); }
+  int64_t in_features() const;
+  int64_t out_features() const;
 };
 
-// weight [out, in], bias [out]; packs the bf16 copy when `precision` asks for it and the depth
-// allows (throws on a CPU without AVX512-BF16).
+// weight [out, in], bias [out]; when `precision` asks for bf16 and the depth allows, packs the
+// bf16 copy and releases the float32 one (throws on a CPU without AVX512-BF16).
 LinearWeights make_linear(Tensor weight, Tensor bias, Precision precision);
 
 // Reads `<name>.weight` [out, in] and `<name>.bias` [out], in w's precision.
 LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in, int64_t out);
 
-// Rows [begin, end) of a linear (e.g. one of the q / k / v blocks of in_proj), in w's precision.
-LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end);
+// Rows [begin, end) of a float32 linear (e.g. one of the q / k / v blocks of in_proj), made in
+// `precision`. Throws for a linear whose float32 weight was released (slice before packing).
+LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end, Precision precision);
 
-// Two linears over the same input as one: output columns of `a` first, then those of `b` (in a's
-// precision).
-LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b);
+// Two float32 linears over the same input as one, made in `precision`: output columns of `a`
+// first, then those of `b`. Throws, as slice_linear, for packed ones.
+LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b, Precision precision);
 
 // The reference loop. x [T, in], y [T, out] preshaped; y must not alias x.
 void linear_ref(ConstTensorView x, const LinearWeights& w, Act act, TensorView y);

@@ -52,14 +52,13 @@ MhaWeights load_mha(const Weights& w, const std::string& name, int64_t d, int he
   const float scale = 1.0f / std::sqrt(float(d / heads));
   for (int64_t i = 0; i < d * d; ++i) in_weight[i] *= scale;
   for (int64_t i = 0; i < d; ++i) in_bias[i] *= scale;
-  LinearWeights in;  // float32 here: only its slices multiply
-  in.weight = std::move(in_weight);
-  in.bias = std::move(in_bias);
-  in.precision = s.precision();
+  // Float32 here: only its slices multiply, made in the model's precision.
+  const LinearWeights in =
+      make_linear(std::move(in_weight), std::move(in_bias), Precision::kFloat32);
   MhaWeights m;
   m.heads = heads;
-  m.qk = slice_linear(in, 0, 2 * d);
-  m.v = slice_linear(in, 2 * d, 3 * d);
+  m.qk = slice_linear(in, 0, 2 * d, s.precision());
+  m.v = slice_linear(in, 2 * d, 3 * d, s.precision());
   m.out = load_linear(s, "out_proj", d, d);
   return m;
 }

@@ -27,14 +27,15 @@ struct Geometry {
   int64_t cin, h, w, cout, kh, kw, ho, wo;
 };
 
-Geometry geometry(const Shape& in, const ConvWeights& w, const Conv2dParams& p) {
+// `weight`: the shape [Cout, Cin/g, kh, kw] of the conv's weight.
+Geometry geometry(const Shape& in, const Shape& weight, const Conv2dParams& p) {
   Geometry g;
   g.cin = in[0];
   g.h = in[1];
   g.w = in[2];
-  g.cout = w.weight.dim(0);
-  g.kh = w.weight.dim(2);
-  g.kw = w.weight.dim(3);
+  g.cout = weight[0];
+  g.kh = weight[2];
+  g.kw = weight[3];
   g.ho = (g.h + p.pad_top + p.pad_bottom - p.dilation * (g.kh - 1) - 1) / p.stride_h + 1;
   g.wo = (g.w + p.pad_left + p.pad_right - p.dilation * (g.kw - 1) - 1) / p.stride_w + 1;
   return g;
@@ -159,7 +160,7 @@ void im2col_tile(const float* x, int64_t cin, const Geometry& g, const Conv2dPar
 
 void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p, const Epilogue& epi,
                 TensorView y) {
-  const Geometry g = geometry(x.shape(), w, p);
+  const Geometry g = geometry(x.shape(), w.weight.shape(), p);
   const int64_t cin_g = g.cin / p.groups, cout_g = g.cout / p.groups;
   for (int64_t o = 0; o < g.cout; ++o) {
     const int64_t grp = o / cout_g;
@@ -184,7 +185,7 @@ void conv2d_ref(ConstTensorView x, const ConvWeights& w, const Conv2dParams& p, 
 }
 
 Conv2d::Conv2d(ConvWeights weights, Conv2dParams params, Epilogue epilogue)
-    : w_(std::move(weights)), p_(params), epi_(epilogue) {
+    : w_(std::move(weights)), weight_shape_(w_.weight.shape()), p_(params), epi_(epilogue) {
   if (w_.weight.rank() != 4 || w_.bias.numel() != w_.weight.dim(0) || p_.groups < 1 ||
       w_.weight.dim(0) % p_.groups != 0 || p_.stride_h < 1 || p_.stride_w < 1 || p_.dilation < 1) {
     throw Error("Conv2d", "inconsistent weights " + w_.weight.shape().str() + " / params");
@@ -192,19 +193,18 @@ Conv2d::Conv2d(ConvWeights weights, Conv2dParams params, Epilogue epilogue)
 }
 
 Shape Conv2d::output_shape(const Shape& in) const {
-  if (in.rank != 3 || in[0] != w_.weight.dim(1) * p_.groups) {
-    throw Error("Conv2d", "input " + in.str() + " does not match weights " +
-                              w_.weight.shape().str() + " with groups " +
-                              std::to_string(p_.groups));
+  if (in.rank != 3 || in[0] != weight_shape_[1] * p_.groups) {
+    throw Error("Conv2d", "input " + in.str() + " does not match weights " + weight_shape_.str() +
+                              " with groups " + std::to_string(p_.groups));
   }
-  const Geometry g = geometry(in, w_, p_);
+  const Geometry g = geometry(in, weight_shape_, p_);
   if (g.ho <= 0 || g.wo <= 0) throw Error("Conv2d", "input " + in.str() + " is too small");
   return Shape{g.cout, g.ho, g.wo};
 }
 
 void Conv2d::prepare(const Shape& in) {
   output_shape(in);  // validates the input against the weights
-  const Geometry g = geometry(in, w_, p_);
+  const Geometry g = geometry(in, weight_shape_, p_);
   const int64_t cin_g = g.cin / p_.groups;
   prepared_ = in;
   if (p_.groups == g.cin && p_.groups == g.cout) {
@@ -232,8 +232,10 @@ void Conv2d::prepare(const Shape& in) {
     }
     bf16_ = std::make_shared<const detail::Bf16Matrix>(
         detail::pack_bf16_weights(w_.weight.data(), g.cout, cin_g * g.kh * g.kw));
+    // The algorithm depends on the weights' shape only, so no later prepare() (another input
+    // size) goes back to float32: the float32 copy is dead from here on.
+    w_.weight = Tensor();
   }
-  if (!gemm) bf16_.reset();
 }
 
 void Conv2d::forward(ConstTensorView x, Tensor& y, ThreadPool& pool) const {
@@ -259,7 +261,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
   if (x.shape() != prepared_) {
     throw Error("Conv2d", "input " + x.shape().str() + " but prepared for " + prepared_.str());
   }
-  const Geometry g = geometry(x.shape(), w_, p_);
+  const Geometry g = geometry(x.shape(), weight_shape_, p_);
   const int64_t hw = g.ho * g.wo;
   const int64_t cin_g = g.cin / p_.groups, cout_g = g.cout / p_.groups;
   const float* wt = w_.weight.data();

@@ -26,12 +26,23 @@ constexpr int64_t kMinMacsPerTask = 1 << 16;
 void check(ConstTensorView x, const LinearWeights& w, ConstTensorView y, const char* where) {
   if (x.rank() != 2 || y.rank() != 2 || x.dim(1) != w.in_features() ||
       y.dim(1) != w.out_features() || x.dim(0) != y.dim(0) || w.bias.numel() != w.out_features()) {
-    throw Error(where, "x " + x.shape().str() + ", y " + y.shape().str() + " do not fit weight " +
-                           w.weight.shape().str());
+    throw Error(where, "x " + x.shape().str() + ", y " + y.shape().str() + " do not fit weight [" +
+                           std::to_string(w.out_features()) + ", " +
+                           std::to_string(w.in_features()) + "]");
+  }
+}
+
+// slice_linear and stack_linear copy float32 rows, which a packed linear no longer has.
+void require_float(const LinearWeights& w, const char* op) {
+  if (w.bf16 != nullptr) {
+    throw Error(op, "needs the float32 weights, and this linear keeps only its bf16 copy");
   }
 }
 
 }  // namespace
+
+int64_t LinearWeights::in_features() const { return bf16 ? bf16->depth : weight.dim(1); }
+int64_t LinearWeights::out_features() const { return bf16 ? bf16->rows : weight.dim(0); }
 
 LinearWeights make_linear(Tensor weight, Tensor bias, Precision precision) {
   LinearWeights l;
@@ -45,6 +56,7 @@ LinearWeights make_linear(Tensor weight, Tensor bias, Precision precision) {
     }
     l.bf16 = std::make_shared<const detail::Bf16Matrix>(
         detail::pack_bf16_transposed(l.weight.data(), l.out_features(), in));
+    l.weight = Tensor();  // linear() reads the packed copy only
   }
   return l;
 }
@@ -54,7 +66,9 @@ LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in,
   return make_linear(s.get("weight", {out, in}), s.get("bias", {out}), w.precision());
 }
 
-LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end) {
+LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end,
+                           Precision precision) {
+  require_float(w, "slice_linear");
   if (begin < 0 || end > w.out_features() || begin >= end) {
     throw Error("slice_linear", "rows [" + std::to_string(begin) + ", " + std::to_string(end) +
                                     ") of " + w.weight.shape().str());
@@ -63,10 +77,12 @@ LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end) {
   Tensor weight(Shape{n, in}), bias(Shape{n});
   std::memcpy(weight.data(), w.weight.data() + begin * in, sizeof(float) * n * in);
   std::memcpy(bias.data(), w.bias.data() + begin, sizeof(float) * n);
-  return make_linear(std::move(weight), std::move(bias), w.precision);
+  return make_linear(std::move(weight), std::move(bias), precision);
 }
 
-LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b) {
+LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b, Precision precision) {
+  require_float(a, "stack_linear");
+  require_float(b, "stack_linear");
   if (a.in_features() != b.in_features()) {
     throw Error("stack_linear", a.weight.shape().str() + " and " + b.weight.shape().str() +
                                     " read different inputs");
@@ -77,7 +93,7 @@ LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b) {
   std::memcpy(weight.data() + na * in, b.weight.data(), sizeof(float) * nb * in);
   std::memcpy(bias.data(), a.bias.data(), sizeof(float) * na);
   std::memcpy(bias.data() + na, b.bias.data(), sizeof(float) * nb);
-  return make_linear(std::move(weight), std::move(bias), a.precision);
+  return make_linear(std::move(weight), std::move(bias), precision);
 }
 
 void linear_ref(ConstTensorView x, const LinearWeights& w, Act act, TensorView y) {

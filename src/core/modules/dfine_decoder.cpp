@@ -401,9 +401,11 @@ void DfineDecoder::load(const Weights& w, Act activation) {
     DecoderLayer& l = m.layers[i];
     l.self_attn = MultiheadAttention(load_mha(w, p + "self_attn", kHidden, kHeads));
     l.norm1 = load_layer_norm(w, p + "norm1", kHidden);
+    const Weights wf = w.with_precision(Precision::kFloat32);  // stacked before packing
     l.sampling = stack_linear(
-        load_linear(w, p + "cross_attn.sampling_offsets", kHidden, kHeads * points * 2),
-        load_linear(w, p + "cross_attn.attention_weights", kHidden, kHeads * points));
+        load_linear(wf, p + "cross_attn.sampling_offsets", kHidden, kHeads * points * 2),
+        load_linear(wf, p + "cross_attn.attention_weights", kHidden, kHeads * points),
+        w.precision());
     // The per-point offset scale is 1/P_l by construction; the kernel computes it, so check the
     // stored buffer agrees rather than trusting either silently.
     const Tensor nps = w.get(p + "cross_attn.num_points_scale", {points});
