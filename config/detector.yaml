@@ -15,7 +15,8 @@ threads: 0                   # [0, 256] engine threads; 0 = all hardware threads
 # AP50 within 0.005 on the blurred benchmark: docs/performance.md); bf16 on a CPU without it is
 # refused with a warning and fp32 is used.
 precision: fp32
-score_threshold: 0.5         # [0, 1] detections scoring below are dropped (runtime)
+score_threshold: 0.3         # [0, 1] detections scoring below are dropped (runtime); 0.3 suits
+                             #   the shipped model, whose scores stay under 0.45 (models/README.md)
 max_detections: 100          # [1, 300] per frame, best first (runtime)
 # 16-bit (mono16/16UC1) frames are stretched between these percentiles of their pixels before
 # detection (and for detection_image): low in [0, 100), high in (0, 100], low < high (runtime).

@@ -12,7 +12,7 @@
   <arg name="bag" default="$(find jfd3_ros)/demo/ir_drone_025.bag"/>
   <arg name="rate" default="1.0"/>
   <arg name="threads" default="2"/>
-  <arg name="score_threshold" default="0.5"/>
+  <arg name="score_threshold" default="0.3"/>
 
   <include file="$(find jfd3_ros)/launch/bag.launch">
     <arg name="bag" value="$(arg bag)"/>

@@ -38,7 +38,7 @@ const char* kUsage =
     "  --out FILE           COCO results JSON (default: detections.json)\n"
     "  --annotate DIR       also write each frame with its boxes as PNG into DIR\n"
     "  --threshold T        keep detections with score >= T in the JSON (default 0)\n"
-    "  --draw-threshold T   draw detections with score >= T (default 0.4)\n"
+    "  --draw-threshold T   draw detections with score >= T (default 0.3)\n"
     "  --max-detections N   per frame (default 100, as COCO AP uses)\n"
     "  --size HxW           fixed model input size (default: the frame's, rounded to 32)\n"
     "  --letterbox          keep the aspect ratio when resizing (default: stretch)\n"
@@ -52,7 +52,7 @@ struct Options {
   jfd3::Precision precision = jfd3::Precision::kFloat32;
   std::string out = "detections.json";
   std::string annotate;
-  float threshold = 0.0f, draw_threshold = 0.4f;
+  float threshold = 0.0f, draw_threshold = 0.3f;
   int max_detections = 100;
   jfd3::PreprocessOptions pre;
   int video_step = 1;

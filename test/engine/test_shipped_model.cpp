@@ -20,13 +20,15 @@
 #include <opencv2/videoio.hpp>
 
 #include "jfd3/detector.h"
+#include "jfd3_ros/parameters.h"  // the node's default threshold (a header-only default)
 
 using nlohmann::json;
 
 namespace {
 
 const std::string kModel = std::string(JFD3_SOURCE_DIR) + "/models/jfd3_n.safetensors";
-const std::string kReference = std::string(JFD3_SOURCE_DIR) + "/test/fixtures/jfd3_n_torch_reference.json";
+const std::string kReference =
+    std::string(JFD3_SOURCE_DIR) + "/test/fixtures/jfd3_n_torch_reference.json";
 const std::string kClip = std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025.mp4";
 
 // Tolerances for float32 engines that sum in different orders (the whole-graph parity test on
@@ -111,8 +113,8 @@ TEST(ShippedModel, SameDetectionsAsPyTorch) {
 
   jfd3::DetectionResult r;
   float worst_score = 0.0f, worst_box = 0.0f;
-  int checked = 0;     // PyTorch detections compared
-  float best = 0.0f;   // the best score compared (printed: what the model makes of the clip)
+  int checked = 0;    // PyTorch detections compared
+  float best = 0.0f;  // the best score compared (printed: what the model makes of the clip)
   for (std::size_t f = 0; f < frames.size(); ++f) {
     const json& expected = ref["frames"][f]["detections"];
     det.detect(frames[f], r);
@@ -166,9 +168,57 @@ TEST(ShippedModel, SameDetectionsAsPyTorch) {
   // The comparison must have compared something. (How good the model is, is the model card's
   // business: models/README.md.)
   EXPECT_GT(checked, 0);
-  std::printf("compared %d detections >= %.2f over %zu frames (best score %.3f): worst |score diff| "
-              "%.2e, worst box diff %.2e px\n",
-              checked, kCheckedScore, frames.size(), best, worst_score, worst_box);
+  std::printf(
+      "compared %d detections >= %.2f over %zu frames (best score %.3f): worst |score diff| "
+      "%.2e, worst box diff %.2e px\n",
+      checked, kCheckedScore, frames.size(), best, worst_score, worst_box);
+}
+
+// The nodelet's default score threshold (include/jfd3_ros/parameters.h) must let the default model
+// report the drone: this model's scores stay under 0.45, and with the former default of 0.5 a
+// user running the node saw no detection at all. On every 10th frame of the bundled clip (sharp,
+// as the camera gives it), the drone (its val.json box, test/fixtures/IR_DRONE_025.labels.json)
+// must be among the detections at that threshold with IoU >= 0.5 in at least 90 % of the frames,
+// and the boxes that are not the drone must stay fewer than the frames.
+TEST(ShippedModel, TheNodesDefaultThresholdReportsTheDrone) {
+  jfd3::DetectorOptions opt;
+  opt.model_path = kModel;
+  opt.threads = 2;
+  opt.score_threshold = static_cast<float>(jfd3_ros::DetectorParams{}.score_threshold);
+  jfd3::Detector det(opt);
+  std::ifstream in(std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025.labels.json");
+  const json boxes = json::parse(in)["videos"][0]["frames"];  // per frame: [[x, y, w, h, class]]
+
+  cv::VideoCapture cap(kClip);
+  ASSERT_TRUE(cap.isOpened());
+  cv::Mat frame, grey;
+  jfd3::DetectionResult r;
+  int frames = 0, found = 0, others = 0;
+  for (int k = 0; cap.read(frame); ++k) {
+    if (k % 10) continue;
+    cv::cvtColor(frame, grey, cv::COLOR_BGR2GRAY);
+    det.detect(grey, r);
+    ++frames;
+    bool hit = false;
+    for (const jfd3::Detection& d : r.detections) {
+      bool is_drone = false;
+      for (const json& b : boxes[k]) {
+        const float x = b[0], y = b[1], w = b[2], h = b[3];
+        const float iw = std::max(0.0f, std::min(d.x_max, x + w) - std::max(d.x_min, x));
+        const float ih = std::max(0.0f, std::min(d.y_max, y + h) - std::max(d.y_min, y));
+        const float area = (d.x_max - d.x_min) * (d.y_max - d.y_min);
+        is_drone |= b[4] == 0 && d.class_id == 0 && iw * ih >= 0.5f * (area + w * h - iw * ih);
+      }
+      hit |= is_drone;
+      others += !is_drone;
+    }
+    found += hit;
+  }
+  std::printf("threshold %.2f: drone found in %d of %d frames, %d other boxes\n",
+              opt.score_threshold, found, frames, others);
+  ASSERT_GT(frames, 0);
+  EXPECT_GE(found, 0.9 * frames);
+  EXPECT_LT(others, frames);
 }
 
 }  // namespace

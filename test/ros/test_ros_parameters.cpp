@@ -31,7 +31,7 @@ TEST(Parameters, OutOfRangeFallsBackToTheDefault) {
   const auto problems = jfd3_ros::validate(p);
   EXPECT_EQ(problems.size(), 6u);
   EXPECT_TRUE(mentions(problems, "threads = -1 is out of range [0, 256]; using 0"));
-  EXPECT_TRUE(mentions(problems, "score_threshold = 1.5 is out of range [0, 1]; using 0.5"));
+  EXPECT_TRUE(mentions(problems, "score_threshold = 1.5 is out of range [0, 1]; using 0.3"));
   EXPECT_TRUE(mentions(problems, "input_size_policy = 'squash'"));
   const DetectorParams d;
   EXPECT_EQ(p.threads, d.threads);
