@@ -18,6 +18,9 @@ precision: fp32
 score_threshold: 0.3         # [0, 1] detections scoring below are dropped (runtime); 0.3 suits
                              #   the shipped model, whose scores stay under 0.45 (models/README.md)
 max_detections: 100          # [1, 300] per frame, best first (runtime)
+nms_iou: 0.5                 # [0, 1) drop a box overlapping a better one of its class above this
+                             #   IoU; 0 = off, the paper's protocol (the shipped model repeats its
+                             #   boxes: models/README.md) (runtime)
 # 16-bit (mono16/16UC1) frames are stretched between these percentiles of their pixels before
 # detection (and for detection_image): low in [0, 100), high in (0, 100], low < high (runtime).
 stretch_low_percent: 1.0

@@ -27,6 +27,9 @@ struct DetectorOptions {
   int threads = 0;               // 0 = all hardware threads
   float score_threshold = 0.0f;  // detections below are dropped
   int max_detections = 100;      // top-K after sorting by score (the model gives at most 300)
+  // Greedy per-class NMS at this IoU before the top-K (0 = off, the paper's protocol): see
+  // suppress_overlaps in modules/dfine_decoder.h.
+  float nms_iou = 0.0f;
   // The conv and linear GEMMs in float32, or in bf16 on AVX512-BF16 CPUs (faster; its AP cost on
   // the blurred benchmark is in docs/performance.md). Unsupported here: the constructor throws.
   Precision precision = Precision::kFloat32;
@@ -58,6 +61,7 @@ class Detector {
   // Thresholds and stretch may change between frames (dynamic reconfigure).
   void set_score_threshold(float t) { options_.score_threshold = t; }
   void set_max_detections(int n) { options_.max_detections = n; }
+  void set_nms_iou(float iou) { options_.nms_iou = iou; }
   void set_preprocess(const PreprocessOptions& p) {
     options_.preprocess = p;
     pre_.set_options(p);

@@ -117,6 +117,7 @@ class DetectorNodelet : public nodelet::Nodelet {
   struct Runtime {
     double score_threshold, stretch_low_percent, stretch_high_percent;
     int max_detections;
+    double nms_iou;
     bool publish_detection_image, publish_markers;
   };
   // Where this frame's bearings are expressed, and how to get there from the optical frame.
@@ -310,6 +311,7 @@ void DetectorNodelet::read_params() {
   read_param(pnh_, "precision", p.precision, problems);
   read_param(pnh_, "score_threshold", p.score_threshold, problems);
   read_param(pnh_, "max_detections", p.max_detections, problems);
+  read_param(pnh_, "nms_iou", p.nms_iou, problems);
   read_param(pnh_, "stretch_low_percent", p.stretch_low_percent, problems);
   read_param(pnh_, "stretch_high_percent", p.stretch_high_percent, problems);
   read_param(pnh_, "input_size_policy", p.input_size_policy, problems);
@@ -339,12 +341,14 @@ void DetectorNodelet::read_params() {
   // The reconfigure server starts from the parameter server: give it the checked values.
   pnh_.setParam("score_threshold", p.score_threshold);
   pnh_.setParam("max_detections", p.max_detections);
+  pnh_.setParam("nms_iou", p.nms_iou);
   pnh_.setParam("stretch_low_percent", p.stretch_low_percent);
   pnh_.setParam("stretch_high_percent", p.stretch_high_percent);
   pnh_.setParam("publish_detection_image", p.publish_detection_image);
   pnh_.setParam("publish_markers", p.publish_markers);
-  runtime_ = Runtime{p.score_threshold, p.stretch_low_percent,     p.stretch_high_percent,
-                     p.max_detections,  p.publish_detection_image, p.publish_markers};
+  runtime_ = Runtime{
+      p.score_threshold, p.stretch_low_percent,     p.stretch_high_percent, p.max_detections,
+      p.nms_iou,         p.publish_detection_image, p.publish_markers};
 
   limits_.max_pixels = p.max_pixels;
   limits_.crop_top_rows = p.crop_top_rows;
@@ -421,6 +425,7 @@ void DetectorNodelet::reconfigure_cb(DetectorConfig& config, uint32_t level) {
   DetectorParams candidate = params_;
   candidate.score_threshold = config.score_threshold;
   candidate.max_detections = config.max_detections;
+  candidate.nms_iou = config.nms_iou;
   candidate.stretch_low_percent = config.stretch_low_percent;
   candidate.stretch_high_percent = config.stretch_high_percent;
   const std::vector<std::string> problems = check_runtime(candidate);
@@ -431,17 +436,22 @@ void DetectorNodelet::reconfigure_cb(DetectorConfig& config, uint32_t level) {
     // Handing the old values back makes the server publish (and dynparam show) what is in force.
     config.score_threshold = runtime_.score_threshold;
     config.max_detections = runtime_.max_detections;
+    config.nms_iou = runtime_.nms_iou;
     config.stretch_low_percent = runtime_.stretch_low_percent;
     config.stretch_high_percent = runtime_.stretch_high_percent;
   }
-  const Runtime next{config.score_threshold,         config.stretch_low_percent,
-                     config.stretch_high_percent,    config.max_detections,
-                     config.publish_detection_image, config.publish_markers};
+  const Runtime next{config.score_threshold,
+                     config.stretch_low_percent,
+                     config.stretch_high_percent,
+                     config.max_detections,
+                     config.nms_iou,
+                     config.publish_detection_image,
+                     config.publish_markers};
   if (level != ~0u && problems.empty())  // ~0 is the server's first call, with the start values
     NODELET_INFO(
-        "dynamic_reconfigure: score_threshold %.3f, max_detections %d, stretch %.2f-%.2f "
-        "%%, detection_image %s, markers %s",
-        next.score_threshold, next.max_detections, next.stretch_low_percent,
+        "dynamic_reconfigure: score_threshold %.3f, max_detections %d, nms_iou %.2f, stretch "
+        "%.2f-%.2f %%, detection_image %s, markers %s",
+        next.score_threshold, next.max_detections, next.nms_iou, next.stretch_low_percent,
         next.stretch_high_percent, next.publish_detection_image ? "on" : "off",
         next.publish_markers ? "on" : "off");
   runtime_ = next;
@@ -476,6 +486,7 @@ void DetectorNodelet::apply_runtime(Runtime* out) {
   runtime_changed_ = false;
   detector_->set_score_threshold(static_cast<float>(runtime_.score_threshold));
   detector_->set_max_detections(runtime_.max_detections);
+  detector_->set_nms_iou(static_cast<float>(runtime_.nms_iou));
   DetectorParams p = params_;
   p.stretch_low_percent = runtime_.stretch_low_percent;
   p.stretch_high_percent = runtime_.stretch_high_percent;
@@ -792,6 +803,7 @@ void DetectorNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat
     boost::recursive_mutex::scoped_lock lock(config_mutex_);
     stat.add("score threshold", runtime_.score_threshold);
     stat.add("max detections", runtime_.max_detections);
+    stat.add("nms iou", runtime_.nms_iou);
   }
 
   uint64_t received;

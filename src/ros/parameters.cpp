@@ -46,6 +46,7 @@ void check_runtime_fields(DetectorParams& p, const DetectorParams& d,
                           std::vector<std::string>& problems) {
   check_range("score_threshold", p.score_threshold, 0.0, 1.0, d.score_threshold, problems);
   check_range("max_detections", p.max_detections, 1, 300, d.max_detections, problems);
+  check_range("nms_iou", p.nms_iou, 0.0, 1.0, d.nms_iou, problems, false, true);
   check_stretch(p, d, problems);
 }
 
@@ -106,6 +107,7 @@ std::string describe(const DetectorParams& p) {
     << "  precision = " << p.precision << "\n"
     << "  score_threshold = " << p.score_threshold << "\n"
     << "  max_detections = " << p.max_detections << "\n"
+    << "  nms_iou = " << p.nms_iou << (p.nms_iou == 0 ? " (no NMS)" : "") << "\n"
     << "  stretch_low_percent = " << p.stretch_low_percent << "\n"
     << "  stretch_high_percent = " << p.stretch_high_percent << "\n"
     << "  input_size_policy = " << p.input_size_policy << "\n"
@@ -148,6 +150,7 @@ jfd3::DetectorOptions to_detector_options(const DetectorParams& p) {
   if (!jfd3::parse_precision(p.precision, &o.precision)) o.precision = jfd3::Precision::kFloat32;
   o.score_threshold = static_cast<float>(p.score_threshold);
   o.max_detections = p.max_detections;
+  o.nms_iou = static_cast<float>(p.nms_iou);
   o.preprocess = to_preprocess_options(p);
   return o;
 }

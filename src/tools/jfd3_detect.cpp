@@ -40,6 +40,8 @@ const char* kUsage =
     "  --threshold T        keep detections with score >= T in the JSON (default 0)\n"
     "  --draw-threshold T   draw detections with score >= T (default 0.3)\n"
     "  --max-detections N   per frame (default 100, as COCO AP uses)\n"
+    "  --nms IOU            per-class NMS at IoU > IOU, in (0, 1) (default: none, the paper's "
+    "way)\n"
     "  --size HxW           fixed model input size (default: the frame's, rounded to 32)\n"
     "  --letterbox          keep the aspect ratio when resizing (default: stretch)\n"
     "  --stretch LO,HI      16-bit percentile stretch in percent (default 1,99.9)\n"
@@ -54,6 +56,7 @@ struct Options {
   std::string annotate;
   float threshold = 0.0f, draw_threshold = 0.3f;
   int max_detections = 100;
+  float nms_iou = 0.0f;
   jfd3::PreprocessOptions pre;
   int video_step = 1;
   bool quiet = false;
@@ -85,6 +88,8 @@ Options parse(int argc, char** argv) {
       o.draw_threshold = static_cast<float>(args.number(a));
     else if (a == "--max-detections")
       o.max_detections = static_cast<int>(args.integer(a));
+    else if (a == "--nms")
+      o.nms_iou = static_cast<float>(args.number(a));
     else if (a == "--video-step")
       o.video_step = static_cast<int>(args.integer(a));
     else if (a == "--letterbox")
@@ -122,6 +127,9 @@ Options parse(int argc, char** argv) {
   }
   if (o.threads < 0) throw UsageError{"--threads: expected N >= 0"};
   if (o.max_detections < 1 || o.max_detections > 300) throw UsageError{"--max-detections: 1..300"};
+  if (!(o.nms_iou > 0.0f && o.nms_iou < 1.0f) && o.nms_iou != 0.0f) {
+    throw UsageError{"--nms: an IoU in (0, 1)"};
+  }
   if (o.video_step < 1) throw UsageError{"--video-step: expected N >= 1"};
   if (o.coco_gt.empty() == o.inputs.empty()) {
     throw UsageError{o.coco_gt.empty() ? "no INPUT given" : "--coco takes no INPUT arguments"};
@@ -201,6 +209,7 @@ int run(const Options& o) {
   dopt.precision = o.precision;
   dopt.score_threshold = o.threshold;
   dopt.max_detections = o.max_detections;
+  dopt.nms_iou = o.nms_iou;
   dopt.preprocess = o.pre;
   jfd3::Detector detector(dopt);
   const jfd3::ModelInfo& info = detector.model_info();

@@ -142,6 +142,45 @@ TEST_F(DetectTool, MistakesGiveAReasonAndAFailureStatus) {
   r = run("--precision int8 " + kFrame);
   EXPECT_EQ(r.status, 2) << r.output;
   EXPECT_NE(r.output.find("--precision: fp32 or bf16"), std::string::npos) << r.output;
+
+  r = run("--nms 1.5 " + kFrame);
+  EXPECT_EQ(r.status, 2) << r.output;
+  EXPECT_NE(r.output.find("--nms: an IoU in (0, 1)"), std::string::npos) << r.output;
+}
+
+// Pairs of same-class COCO results overlapping above `iou`.
+int overlapping_pairs(const json& dets, double iou) {
+  int n = 0;
+  for (std::size_t i = 0; i < dets.size(); ++i) {
+    for (std::size_t j = i + 1; j < dets.size(); ++j) {
+      const json &a = dets[i]["bbox"], &b = dets[j]["bbox"];
+      if (dets[i]["category_id"] != dets[j]["category_id"]) continue;
+      const double ax = a[0], ay = a[1], aw = a[2], ah = a[3], bx = b[0], by = b[1], bw = b[2],
+                   bh = b[3];
+      const double iw = std::max(0.0, std::min(ax + aw, bx + bw) - std::max(ax, bx));
+      const double ih = std::max(0.0, std::min(ay + ah, by + bh) - std::max(ay, by));
+      const double u = aw * ah + bw * bh - iw * ih;
+      n += u > 0 && iw * ih / u > iou;
+    }
+  }
+  return n;
+}
+
+// --nms: the reference weights' top 100 repeat some boxes; with it no two of a class overlap
+// above the IoU, the best detection stays, and the top 100 is refilled from the other candidates.
+TEST_F(DetectTool, NmsRemovesRepeatedBoxes) {
+  const fs::path plain = dir_ / "plain.json", nms = dir_ / "nms.json";
+  ASSERT_EQ(run("--quiet --out " + plain.string() + " " + kFrame).status, 0);
+  const ToolRun r = run("--quiet --nms 0.5 --out " + nms.string() + " " + kFrame);
+  ASSERT_EQ(r.status, 0) << r.output;
+  const json a = read_json(plain), b = read_json(nms);
+  ASSERT_EQ(a.size(), 100u);
+  ASSERT_FALSE(b.empty());
+  EXPECT_LE(b.size(), 100u);
+  EXPECT_GT(overlapping_pairs(a, 0.5), 0);
+  EXPECT_EQ(overlapping_pairs(b, 0.5), 0);
+  EXPECT_EQ(b[0]["score"], a[0]["score"]);
+  EXPECT_EQ(b[0]["bbox"], a[0]["bbox"]);
 }
 
 // --precision bf16 runs where the CPU has AVX512-BF16 (the same top detection as fp32, within

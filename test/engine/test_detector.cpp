@@ -153,6 +153,48 @@ TEST(Detector, BoxesAreInTheFramesPixels) {
   EXPECT_GT(r.times.decoder, 0.0);
 }
 
+// With nms_iou the top-K is taken after suppression: no two boxes of a class overlap above it,
+// the best detection is unchanged, and K boxes still come back when enough are distinct.
+TEST(Detector, NmsLeavesNoOverlapsAboveItsIou) {
+  const cv::Mat frame = cv::imread(
+      std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_UNCHANGED);
+  ASSERT_FALSE(frame.empty());
+  DetectorOptions o;
+  o.model_path = reference_model();
+  o.threads = 2;
+  o.max_detections = 20;
+  Detector det(o);
+  DetectionResult plain, nms;
+  det.detect(frame, plain);
+  det.set_nms_iou(0.5f);
+  det.detect(frame, nms);
+  ASSERT_EQ(plain.detections.size(), 20u);
+  ASSERT_FALSE(nms.detections.empty());
+  EXPECT_EQ(nms.detections[0].score, plain.detections[0].score);
+  int overlapping_pairs_before = 0;
+  auto iou = [](const Detection& a, const Detection& b) {
+    const float iw = std::max(0.0f, std::min(a.x_max, b.x_max) - std::max(a.x_min, b.x_min));
+    const float ih = std::max(0.0f, std::min(a.y_max, b.y_max) - std::max(a.y_min, b.y_min));
+    const float u = (a.x_max - a.x_min) * (a.y_max - a.y_min) +
+                    (b.x_max - b.x_min) * (b.y_max - b.y_min) - iw * ih;
+    return u > 0 ? iw * ih / u : 0.0f;
+  };
+  for (const DetectionResult* r : {&plain, &nms}) {
+    for (std::size_t i = 0; i < r->detections.size(); ++i) {
+      for (std::size_t j = i + 1; j < r->detections.size(); ++j) {
+        const Detection &a = r->detections[i], &b = r->detections[j];
+        if (a.class_id != b.class_id || iou(a, b) <= 0.5f) continue;
+        if (r == &nms) ADD_FAILURE() << "detections " << i << " and " << j << " overlap";
+        ++overlapping_pairs_before;
+      }
+    }
+  }
+  std::printf("reference weights, 20 best: %d overlapping pairs without NMS, %zu boxes with it\n",
+              overlapping_pairs_before, nms.detections.size());
+  EXPECT_GT(overlapping_pairs_before, 0);  // else this frame would not test the suppression
+  EXPECT_LE(nms.detections.size(), 20u);
+}
+
 TEST(Detector, BadFramesAreRefusedAndTheDetectorStaysUsable) {
   DetectorOptions o;
   o.model_path = reference_model();

@@ -175,6 +175,37 @@ TEST(Postprocess, ReportsInvertedBoxesWithZeroSize) {
   EXPECT_FLOAT_EQ(out[1].y2, 30.0f);
 }
 
+// Hand-made detections, best first: a box repeated at IoU 0.8 is dropped, the same box of another
+// class and a box overlapping at IoU 1/3 stay; at most max_keep survive, in their order.
+TEST(Postprocess, SuppressOverlapsKeepsTheBestOfEachOverlap) {
+  const std::vector<RawDetection> dets = {
+      {0, 0, 10, 10, 0.9f, 0},    // kept
+      {0, 0, 10, 8, 0.8f, 0},     // IoU 0.8 with the first: dropped
+      {0, 0, 10, 8, 0.7f, 1},     // another class: kept
+      {5, 0, 15, 10, 0.6f, 0},    // IoU 50 / 150 = 1/3 with the first: kept at 0.5
+      {20, 20, 30, 30, 0.5f, 0},  // alone: kept
+      {20, 20, 30, 30, 0.4f, 0},  // its twin: dropped
+  };
+  std::vector<RawDetection> out = dets;
+  suppress_overlaps(out, 0.5f, 100);
+  ASSERT_EQ(out.size(), 4u);
+  EXPECT_EQ(out[0].score, 0.9f);
+  EXPECT_EQ(out[1].score, 0.7f);
+  EXPECT_EQ(out[2].score, 0.6f);
+  EXPECT_EQ(out[3].score, 0.5f);
+  out = dets;
+  suppress_overlaps(out, 0.3f, 100);  // 1/3 > 0.3: the third box of class 0 goes too
+  EXPECT_EQ(out.size(), 3u);
+  out = dets;
+  suppress_overlaps(out, 0.5f, 2);
+  ASSERT_EQ(out.size(), 2u);
+  EXPECT_EQ(out[1].score, 0.7f);
+  // Zero-size boxes (inverted FDR boxes) overlap nothing.
+  out = {{3, 3, 3, 3, 0.9f, 0}, {3, 3, 3, 3, 0.8f, 0}};
+  suppress_overlaps(out, 0.5f, 100);
+  EXPECT_EQ(out.size(), 2u);
+}
+
 TEST(DfineDecoder, RejectsWrongInput) {
   DfineDecoder dec = load_decoder();
   dec.prepare(8, 10, 4, 5);

@@ -185,6 +185,7 @@ TEST(ShippedModel, TheNodesDefaultThresholdReportsTheDrone) {
   opt.model_path = kModel;
   opt.threads = 2;
   opt.score_threshold = static_cast<float>(jfd3_ros::DetectorParams{}.score_threshold);
+  opt.nms_iou = static_cast<float>(jfd3_ros::DetectorParams{}.nms_iou);
   jfd3::Detector det(opt);
   std::ifstream in(std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025.labels.json");
   const json boxes = json::parse(in)["videos"][0]["frames"];  // per frame: [[x, y, w, h, class]]

@@ -28,8 +28,10 @@ TEST(Parameters, OutOfRangeFallsBackToTheDefault) {
   p.tf_timeout = 5;
   p.crop_top_rows = 100;
   p.input_size_policy = "squash";
+  p.nms_iou = 1.0;  // IoU never exceeds 1: off would be 0, so 1 is refused
   const auto problems = jfd3_ros::validate(p);
-  EXPECT_EQ(problems.size(), 6u);
+  EXPECT_EQ(problems.size(), 7u);
+  EXPECT_TRUE(mentions(problems, "nms_iou = 1 is out of range [0, 1); using 0.5"));
   EXPECT_TRUE(mentions(problems, "threads = -1 is out of range [0, 256]; using 0"));
   EXPECT_TRUE(mentions(problems, "score_threshold = 1.5 is out of range [0, 1]; using 0.3"));
   EXPECT_TRUE(mentions(problems, "input_size_policy = 'squash'"));
@@ -37,6 +39,7 @@ TEST(Parameters, OutOfRangeFallsBackToTheDefault) {
   EXPECT_EQ(p.threads, d.threads);
   EXPECT_EQ(p.score_threshold, d.score_threshold);
   EXPECT_EQ(p.max_detections, d.max_detections);
+  EXPECT_EQ(p.nms_iou, d.nms_iou);
   EXPECT_EQ(p.tf_timeout, d.tf_timeout);
   EXPECT_EQ(p.crop_top_rows, 0);
   EXPECT_EQ(p.input_size_policy, "stretch");
@@ -105,6 +108,7 @@ TEST(Parameters, EngineOptionsCarryTheValues) {
   p.threads = 3;
   p.score_threshold = 0.25;
   p.max_detections = 7;
+  p.nms_iou = 0.6;
   p.stretch_low_percent = 2;
   p.stretch_high_percent = 98;
   p.input_size_policy = "letterbox";
@@ -116,6 +120,7 @@ TEST(Parameters, EngineOptionsCarryTheValues) {
   EXPECT_EQ(o.threads, 3);
   EXPECT_FLOAT_EQ(o.score_threshold, 0.25f);
   EXPECT_EQ(o.max_detections, 7);
+  EXPECT_FLOAT_EQ(o.nms_iou, 0.6f);
   EXPECT_EQ(o.preprocess.stretch_low_percent, 2);
   EXPECT_EQ(o.preprocess.stretch_high_percent, 98);
   EXPECT_EQ(o.preprocess.resize, jfd3::ResizePolicy::kLetterbox);

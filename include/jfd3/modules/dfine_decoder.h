@@ -57,4 +57,11 @@ struct RawDetection {
 void postprocess(ConstTensorView logits, ConstTensorView boxes, float image_w, float image_h,
                  int64_t max_detections, std::vector<RawDetection>& out, Trace* trace = nullptr);
 
+// Optional greedy non-maximum suppression over `dets` (sorted by descending score, as
+// postprocess leaves them): a detection is dropped when its IoU with a kept one of the same
+// class exceeds `iou`; stops once `max_keep` are kept. In place, order kept, no allocation. Not
+// part of the paper's protocol (DETR-style decoders are trained not to need it); an under-trained
+// model repeats its boxes, and a user tracking one drone wants one box per target.
+void suppress_overlaps(std::vector<RawDetection>& dets, float iou, int64_t max_keep);
+
 }  // namespace jfd3

@@ -74,4 +74,29 @@ void postprocess(ConstTensorView logits, ConstTensorView boxes, float image_w, f
   }
 }
 
+namespace {
+
+float iou_of(const RawDetection& a, const RawDetection& b) {
+  const float iw = std::max(0.0f, std::min(a.x2, b.x2) - std::max(a.x1, b.x1));
+  const float ih = std::max(0.0f, std::min(a.y2, b.y2) - std::max(a.y1, b.y1));
+  const float inter = iw * ih;
+  const float uni = (a.x2 - a.x1) * (a.y2 - a.y1) + (b.x2 - b.x1) * (b.y2 - b.y1) - inter;
+  return uni > 0.0f ? inter / uni : 0.0f;
+}
+
+}  // namespace
+
+void suppress_overlaps(std::vector<RawDetection>& dets, float iou, int64_t max_keep) {
+  // dets[0, kept) are the survivors so far; each candidate is compared with them only.
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < dets.size() && static_cast<int64_t>(kept) < max_keep; ++i) {
+    bool overlaps = false;
+    for (std::size_t j = 0; j < kept && !overlaps; ++j) {
+      overlaps = dets[j].class_id == dets[i].class_id && iou_of(dets[j], dets[i]) > iou;
+    }
+    if (!overlaps) dets[kept++] = dets[i];
+  }
+  dets.resize(kept);
+}
+
 }  // namespace jfd3
