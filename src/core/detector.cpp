@@ -43,7 +43,7 @@ void Detector::detect(const cv::Mat& frame, DetectionResult& result) {
   t0 = Clock::now();
   const int64_t k = std::max(0, std::min<int>(options_.max_detections, 300));
   const bool nms = options_.nms_iou > 0.0f && options_.nms_iou < 1.0f;
-  // With NMS the top-K is taken after suppression, from all of the decoder's candidates.
+  // With NMS the top-K is taken after suppression, from the best 300 (query, class) pairs.
   postprocess(model_.logits(), model_.boxes(), static_cast<float>(result.input_w),
               static_cast<float>(result.input_h), nms ? 300 : k, raw_);
   if (nms) suppress_overlaps(raw_, options_.nms_iou, k);

@@ -174,12 +174,13 @@ TEST(ShippedModel, SameDetectionsAsPyTorch) {
       checked, kCheckedScore, frames.size(), best, worst_score, worst_box);
 }
 
-// The nodelet's default score threshold (include/jfd3_ros/parameters.h) must let the default model
-// report the drone: this model's scores stay under 0.45, and with the former default of 0.5 a
-// user running the node saw no detection at all. On every 10th frame of the bundled clip (sharp,
-// as the camera gives it), the drone (its val.json box, test/fixtures/IR_DRONE_025.labels.json)
-// must be among the detections at that threshold with IoU >= 0.5 in at least 90 % of the frames,
-// and the boxes that are not the drone must stay fewer than the frames.
+// The nodelet's default score threshold and NMS (include/jfd3_ros/parameters.h) must let the
+// default model report the drone: this model's scores stay under 0.45, and with the former default
+// of 0.5 a user running the node saw no detection at all. On every 10th frame of the bundled clip
+// (sharp, as the camera gives it), the drone (its val.json box,
+// test/fixtures/IR_DRONE_025.labels.json) must be among the detections at that threshold with IoU
+// >= 0.5 in at least 90 % of the frames, and the boxes that are not the drone must stay fewer than
+// the frames.
 TEST(ShippedModel, TheNodesDefaultThresholdReportsTheDrone) {
   jfd3::DetectorOptions opt;
   opt.model_path = kModel;
