@@ -501,6 +501,18 @@ TEST_F(Nodelet, DynamicReconfigureRefusesOutOfRangeValues) {
   const auto b = graph->a.detect(mono8_msg(128, 160, "cam_a_optical", ros::Time(0)));
   ASSERT_TRUE(b);
   EXPECT_FALSE(b->detections.empty());
+
+  // nms_iou: refused at 1 (an IoU never exceeds it); a value in range is what the detector then
+  // runs with (its diagnostics say so; what NMS does to boxes is test_detector's).
+  EXPECT_EQ(set("nms_iou", 1.0), 0.5) << "out of range: the default 0.5 stays";
+  EXPECT_NEAR(set("nms_iou", 0.3), 0.3, 1e-12);
+  ASSERT_TRUE(graph->a.detect(mono8_msg(128, 160, "cam_a_optical", ros::Time(0))));
+  const auto s = graph->diagnostics.wait_for(
+      "cam_a/detector: detector", [](const diagnostic_msgs::DiagnosticStatus& st) {
+        return std::fabs(Diagnostics::number(st, "nms iou") - 0.3) < 1e-9;
+      });
+  EXPECT_FALSE(s.name.empty()) << "the diagnostics never showed nms iou 0.3";
+  EXPECT_EQ(set("nms_iou", 0.5), 0.5);
 }
 
 TEST_F(Nodelet, MissingModelIsAnErrorDiagnosticNotACrash) {
