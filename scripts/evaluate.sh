@@ -7,7 +7,9 @@
 #
 # Writes OUT_DIR/<set>_dt.json (COCO results), <set>_eval.{txt,json} (jfd3_eval) and summary.txt.
 # Environment: JFD3_BENCHMARK (default build/benchmark), JFD3_THREADS (default: all cores),
-# JFD3_PRECISION (fp32 or bf16, jfd3_detect --precision; default fp32).
+# JFD3_PRECISION (fp32 or bf16, jfd3_detect --precision; default fp32), JFD3_DETECT_ARGS (more
+# jfd3_detect options for every set, e.g. "--nms 0.5" or "--size 512x640"; default none: the
+# paper's protocol at each frame's own size).
 source "$(dirname "$0")/common.sh"
 
 [ $# -ge 1 ] || { log "usage: scripts/evaluate.sh MODEL.safetensors [OUT_DIR]"; exit 2; }
@@ -33,14 +35,14 @@ run_set() {  # name gt.json image_root [--by attr]
   shift 3
   log "$name: jfd3_detect over $(basename "$root")"
   "$BIN/jfd3_detect" --model "$MODEL" --threads "${JFD3_THREADS:-$(nproc)}" \
-    --precision "${JFD3_PRECISION:-fp32}" --quiet --coco "$gt" \
+    --precision "${JFD3_PRECISION:-fp32}" ${JFD3_DETECT_ARGS:-} --quiet --coco "$gt" \
     --image-root "$root" --out "$OUT/${name}_dt.json" > "$OUT/${name}_detect.txt"
   "$BIN/jfd3_eval" "$gt" "$OUT/${name}_dt.json" --json "$OUT/${name}_eval.json" "$@" > "$OUT/${name}_eval.txt"
   { echo "== $name"; cat "$OUT/${name}_eval.txt"; echo; } >> "$OUT/summary.txt"
 }
 
 : > "$OUT/summary.txt"
-echo "model $MODEL (${JFD3_PRECISION:-fp32})" >> "$OUT/summary.txt"
+echo "model $MODEL (${JFD3_PRECISION:-fp32}${JFD3_DETECT_ARGS:+, $JFD3_DETECT_ARGS})" >> "$OUT/summary.txt"
 run_set svanstrom_blurred "$BENCH/svanstrom_val/annotations.json" "$BENCH/svanstrom_val" --by blur_level
 run_set svanstrom_sharp "$OUT/svanstrom_sharp_gt.json" "$BENCH/svanstrom_val"
 run_set antiuav_blurred "$BENCH/antiuav/annotations.json" "$BENCH/antiuav"
