@@ -120,15 +120,23 @@ TEST(Detector, MatchesTheReferenceDetectionsAsSets) {
   }
 }
 
-TEST(Detector, BoxesAreInTheFramesPixels) {
-  const cv::Mat frame = cv::imread(
-      std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_UNCHANGED);
-  ASSERT_FALSE(frame.empty());
+// The bundled 320x256 frame, and a 2-thread detector on the reference weights keeping `k` boxes.
+cv::Mat bundled_frame() {
+  return cv::imread(std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png",
+                    cv::IMREAD_UNCHANGED);
+}
+DetectorOptions reference_options(int k) {
   DetectorOptions o;
   o.model_path = reference_model();
   o.threads = 2;
-  o.max_detections = 50;
-  Detector det(o);
+  o.max_detections = k;
+  return o;
+}
+
+TEST(Detector, BoxesAreInTheFramesPixels) {
+  const cv::Mat frame = bundled_frame();
+  ASSERT_FALSE(frame.empty());
+  Detector det(reference_options(50));
   DetectionResult r;
   det.detect(frame, r);  // 320x256: multiples of 32, runs natively
   EXPECT_EQ(r.input_w, 320);
@@ -156,14 +164,9 @@ TEST(Detector, BoxesAreInTheFramesPixels) {
 // With nms_iou the top-K is taken after suppression: no two boxes of a class overlap above it,
 // the best detection is unchanged, and K boxes still come back when enough are distinct.
 TEST(Detector, NmsLeavesNoOverlapsAboveItsIou) {
-  const cv::Mat frame = cv::imread(
-      std::string(JFD3_SOURCE_DIR) + "/test/fixtures/IR_DRONE_025_f100.png", cv::IMREAD_UNCHANGED);
+  const cv::Mat frame = bundled_frame();
   ASSERT_FALSE(frame.empty());
-  DetectorOptions o;
-  o.model_path = reference_model();
-  o.threads = 2;
-  o.max_detections = 20;
-  Detector det(o);
+  Detector det(reference_options(20));
   DetectionResult plain, nms;
   det.detect(frame, plain);
   det.set_nms_iou(0.5f);
