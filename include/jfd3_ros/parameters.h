@@ -16,12 +16,12 @@ namespace jfd3_ros {
 
 struct DetectorParams {
   // Model and engine
-  std::string model;               // path to a jfd3 .safetensors file (required)
-  int threads = 0;                 // [0, 256]; 0 = all hardware threads
-  std::string precision = "fp32";  // fp32 | bf16 (AVX512-BF16 CPUs)
-  double score_threshold = 0.3;    // [0, 1]; suits the shipped model (runtime)
-  int max_detections = 100;        // [1, 300]                      (runtime)
-  double nms_iou = 0.5;            // [0, 1); per-class NMS above this IoU, 0 = off       (runtime)
+  std::string model;                          // path to a jfd3 .safetensors file (required)
+  int threads = 0;                            // [0, 256]; 0 = all hardware threads
+  std::string precision = "fp32";             // fp32 | bf16 (AVX512-BF16 CPUs)
+  double score_threshold = 0.3;               // [0, 1]; suits the shipped model (runtime)
+  int max_detections = 100;                   // [1, 300]                      (runtime)
+  double nms_iou = 0.5;                       // [0, 1); 0 = no NMS            (runtime)
   double stretch_low_percent = 1.0;           // [0, 100), < high              (runtime)
   double stretch_high_percent = 99.9;         // (0, 100], > low               (runtime)
   std::string input_size_policy = "stretch";  // stretch | letterbox | native
