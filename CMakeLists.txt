@@ -244,8 +244,10 @@ if(CATKIN_ENABLE_TESTING)
   foreach(test_source ${JFD3_ENGINE_TESTS})
     get_filename_component(test_name ${test_source} NAME_WE)
     catkin_add_gtest(${test_name} ${test_source})
-    # imgcodecs and videoio: the tests that read the fixture frames and the bundled clip.
-    target_link_libraries(${test_name} jfd3_core opencv_imgcodecs opencv_videoio gtest_main)
+    # imgcodecs and videoio: the tests that read the fixture frames and the bundled clip;
+    # jfd3_data: the evaluator's box_iou, an IoU independent of the engine's own (NMS).
+    target_link_libraries(${test_name} jfd3_core jfd3_data opencv_imgcodecs opencv_videoio
+                          gtest_main)
     target_compile_definitions(${test_name} PRIVATE JFD3_GOLDEN_DIR="${JFD3_GOLDEN_DIR}"
                                                    JFD3_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                    JFD3_DETECT_BIN="$<TARGET_FILE:jfd3_detect>")

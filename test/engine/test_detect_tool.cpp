@@ -3,6 +3,7 @@
 // mistakes give a non-zero exit with the reason.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -17,6 +18,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "jfd3/data/coco_eval.h"
 #include "jfd3/weights.h"
 #include "parity.h"
 
@@ -153,14 +155,10 @@ int overlapping_pairs(const json& dets, double iou) {
   int n = 0;
   for (std::size_t i = 0; i < dets.size(); ++i) {
     for (std::size_t j = i + 1; j < dets.size(); ++j) {
-      const json &a = dets[i]["bbox"], &b = dets[j]["bbox"];
       if (dets[i]["category_id"] != dets[j]["category_id"]) continue;
-      const double ax = a[0], ay = a[1], aw = a[2], ah = a[3], bx = b[0], by = b[1], bw = b[2],
-                   bh = b[3];
-      const double iw = std::max(0.0, std::min(ax + aw, bx + bw) - std::max(ax, bx));
-      const double ih = std::max(0.0, std::min(ay + ah, by + bh) - std::max(ay, by));
-      const double u = aw * ah + bw * bh - iw * ih;
-      n += u > 0 && iw * ih / u > iou;
+      const auto a = dets[i]["bbox"].get<std::array<double, 4>>();
+      const auto b = dets[j]["bbox"].get<std::array<double, 4>>();
+      n += jfd3::data::box_iou(a.data(), b.data(), false) > iou;
     }
   }
   return n;

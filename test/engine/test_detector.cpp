@@ -10,6 +10,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "jfd3/data/coco_eval.h"
 #include "jfd3/detector.h"
 #include "jfd3/error.h"
 #include "parity.h"
@@ -176,17 +177,15 @@ TEST(Detector, NmsLeavesNoOverlapsAboveItsIou) {
   EXPECT_EQ(nms.detections[0].score, plain.detections[0].score);
   int overlapping_pairs_before = 0;
   auto iou = [](const Detection& a, const Detection& b) {
-    const float iw = std::max(0.0f, std::min(a.x_max, b.x_max) - std::max(a.x_min, b.x_min));
-    const float ih = std::max(0.0f, std::min(a.y_max, b.y_max) - std::max(a.y_min, b.y_min));
-    const float u = (a.x_max - a.x_min) * (a.y_max - a.y_min) +
-                    (b.x_max - b.x_min) * (b.y_max - b.y_min) - iw * ih;
-    return u > 0 ? iw * ih / u : 0.0f;
+    const double da[4] = {a.x_min, a.y_min, a.x_max - a.x_min, a.y_max - a.y_min};
+    const double db[4] = {b.x_min, b.y_min, b.x_max - b.x_min, b.y_max - b.y_min};
+    return jfd3::data::box_iou(da, db, false);
   };
   for (const DetectionResult* r : {&plain, &nms}) {
     for (std::size_t i = 0; i < r->detections.size(); ++i) {
       for (std::size_t j = i + 1; j < r->detections.size(); ++j) {
         const Detection &a = r->detections[i], &b = r->detections[j];
-        if (a.class_id != b.class_id || iou(a, b) <= 0.5f) continue;
+        if (a.class_id != b.class_id || iou(a, b) <= 0.5) continue;
         if (r == &nms) ADD_FAILURE() << "detections " << i << " and " << j << " overlap";
         ++overlapping_pairs_before;
       }

@@ -19,6 +19,7 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "jfd3/data/coco_eval.h"
 #include "jfd3/detector.h"
 #include "jfd3_ros/parameters.h"  // the node's default threshold (a header-only default)
 
@@ -204,12 +205,10 @@ TEST(ShippedModel, TheNodesDefaultThresholdReportsTheDrone) {
     bool hit = false;
     for (const jfd3::Detection& d : r.detections) {
       bool is_drone = false;
+      const double box[4] = {d.x_min, d.y_min, d.x_max - d.x_min, d.y_max - d.y_min};
       for (const json& b : boxes[k]) {
-        const float x = b[0], y = b[1], w = b[2], h = b[3];
-        const float iw = std::max(0.0f, std::min(d.x_max, x + w) - std::max(d.x_min, x));
-        const float ih = std::max(0.0f, std::min(d.y_max, y + h) - std::max(d.y_min, y));
-        const float area = (d.x_max - d.x_min) * (d.y_max - d.y_min);
-        is_drone |= b[4] == 0 && d.class_id == 0 && iw * ih >= 0.5f * (area + w * h - iw * ih);
+        const double target[4] = {b[0], b[1], b[2], b[3]};
+        is_drone |= b[4] == 0 && d.class_id == 0 && jfd3::data::box_iou(box, target, false) >= 0.5;
       }
       hit |= is_drone;
       others += !is_drone;
