@@ -16,14 +16,15 @@ import argparse
 import json
 from typing import Dict, List, Sequence, Tuple
 
+import torch
 
-def _iou(a: Sequence[float], b: Sequence[float]) -> float:
-    """IoU of two [x, y, w, h] boxes."""
-    iw = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = iw * ih
-    union = a[2] * a[3] + b[2] * b[3] - inter
-    return inter / union if union > 0 else 0.0
+from .util.box_ops import box_iou
+
+
+def _xyxy(boxes: Sequence[Sequence[float]]) -> torch.Tensor:
+    """COCO [x, y, w, h] boxes as an [N, 4] float64 xyxy tensor."""
+    b = torch.tensor(boxes, dtype=torch.float64).reshape(-1, 4)
+    return torch.cat([b[:, :2], b[:, :2] + b[:, 2:]], 1)
 
 
 def match(gt: Dict, dets: List[Dict], category: str, iou: float = 0.5) -> Tuple[List[Tuple[float, str]], int]:
@@ -46,10 +47,11 @@ def match(gt: Dict, dets: List[Dict], category: str, iou: float = 0.5) -> Tuple[
     for image_id, ds in by_image.items():
         boxes = targets.get(image_id, [])
         used = [False] * len(boxes)
-        for d in sorted(ds, key=lambda d: -d["score"]):
+        ds = sorted(ds, key=lambda d: -d["score"])
+        ious = box_iou(_xyxy([d["bbox"] for d in ds]), _xyxy(boxes))[0].tolist()  # [dets][targets]
+        for d, row in zip(ds, ious):
             best, best_iou, repeat = -1, iou, False
-            for i, b in enumerate(boxes):
-                v = _iou(d["bbox"], b)
+            for i, v in enumerate(row):
                 if not used[i] and v >= best_iou:
                     best, best_iou = i, v
                 repeat |= used[i] and v >= iou
