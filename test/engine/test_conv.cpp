@@ -82,6 +82,15 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {3, 7, 3, 2, 2, 1, 10, 71, 2, 1, 0, 2, Act::kSiLU},    // dilated, asymmetric, 7 = 4+3
       {2, 4, 3, 2, 1, 1, 11, 39, 1, 1, 1, 1, Act::kReLU},    // UNet downsample, odd sizes
       {8, 8, 5, 2, 1, 8, 7, 48, 2, 2, 2, 2, Act::kNone},     // depthwise 5x5 s2
+      // Border columns as vectors over a zero-padded row (maps at least a vector wide): one
+      // vector wide, borders and tail overlapping, a 7×7's three-column borders, a 5×5 on the
+      // 20-column map of the last stage, and a dilation too wide for the padded copy (scalar).
+      {8, 8, 3, 1, 1, 1, 5, 8, 1, 1, 1, 1, Act::kReLU},        // wo = 8: one vector
+      {4, 4, 3, 2, 1, 1, 6, 19, 1, 1, 1, 1, Act::kNone},       // stride 2, wo = 10
+      {16, 16, 7, 1, 1, 16, 8, 11, 3, 3, 3, 3, Act::kNone},    // no inside vector
+      {16, 16, 5, 1, 1, 16, 6, 20, 2, 2, 2, 2, Act::kSiLU},    // 2 + 16 inside + 2
+      {12, 12, 5, 1, 1, 12, 5, 40, 2, 2, 2, 2, Act::kReLU},    // 2 + 32 + 4 tail + 2
+      {2, 2, 3, 1, 30, 1, 4, 70, 30, 30, 30, 30, Act::kNone},  // span 68 > 64: scalar borders
       // im2col at stride 2: zero columns left and right of the copied ones, rows outside.
       {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},  // stem3-like
       {24, 12, 3, 2, 2, 1, 15, 21, 2, 0, 1, 3, Act::kSiLU},  // dilated, asymmetric padding

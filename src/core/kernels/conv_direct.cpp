@@ -66,14 +66,23 @@ inline void row_taps(const float* xr, const float* const* wq, const Dims& g, V8 
   }
 }
 
+// Floats of an input row that one vector of 8 output pixels reads: (kw − 1)·d + 8·S.
+inline int64_t vector_span(const Dims& g, int S) { return (g.kw - 1) * g.d + 8 * S; }
+// The border vectors' zero-padded row copy holds at most this many floats.
+constexpr int64_t kMaxBorderSpan = 64;
+
 // N vectors of 8 output pixels starting at column j, in R output rows i .. i + R − 1 (R = 2 only
 // at stride 1 without dilation, where the rows share all but one input row), all taps inside the
 // map's columns. Why R = 2: with one or two output channels, one row holds too few independent
 // sums to hide the FMA latency (2 × 2 accumulators against the 8 that two FMA pipes of 4-cycle
 // latency need) and each loaded input vector feeds only B FMAs; two rows double both.
-template <int B, int N, int R, int S>
+// Border (N = 1): some taps of the vector fall outside the map's columns; each input row's span is
+// copied with zeros outside the map, which add nothing (w·0 + acc = acc), so every lane sums what
+// pixel() sums, in its order. Needs vector_span ≤ kMaxBorderSpan.
+template <int B, int N, int R, int S, bool Border = false>
 inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, int64_t j,
                     float* const* const* out) {
+  static_assert(!Border || N == 1, "border vectors one at a time");
   static_assert(R == 1 || (R == 2 && S == 1), "row pairs at stride 1 only");
   V8 acc[R][B][N];
   for (int q = 0; q < R; ++q) {
@@ -92,7 +101,18 @@ inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, i
         const int64_t a = t - q;
         wq[q] = a >= 0 && a < g.kh ? wk + (c * g.kh + a) * g.kw * B : nullptr;
       }
-      row_taps<B, N, R, S>(x + (c * g.h + r) * g.w + j * S - g.pl, wq, g, acc);
+      const float* xr = x + (c * g.h + r) * g.w;
+      if constexpr (Border) {
+        float padded[kMaxBorderSpan];
+        const int64_t first = j * S - g.pl, span = vector_span(g, S);
+        for (int64_t m = 0; m < span; ++m) {
+          const int64_t col = first + m;
+          padded[m] = col >= 0 && col < g.w ? xr[col] : 0.0f;
+        }
+        row_taps<B, N, R, S>(padded, wq, g, acc);
+      } else {
+        row_taps<B, N, R, S>(xr + j * S - g.pl, wq, g, acc);
+      }
     }
   }
   for (int q = 0; q < R; ++q) {
@@ -103,6 +123,11 @@ inline void vectors(const float* x, const float* wk, const Dims& g, int64_t i, i
 }
 
 // Output rows i .. i + R − 1 of a block of B output channels (out[q][o]: row i + q of channel o).
+// A scalar pixel costs about as much as a vector of eight, so wherever the map is a vector wide
+// the columns that do not fill whole vectors are vectors too, over columns already done: a vector
+// stores its sums (it does not add to the row) and each lane sums its taps in pixel()'s order,
+// so the overlap rewrites the same values. The tail and the borders were most of the time of the
+// 5×5 depthwise convs on 40- and 20-column maps, and a third of the 8-channel convs' at 160.
 template <int B, int R, int S>
 void block_rows(const float* x, const float* wk, const Dims& g, int64_t i,
                 float* const* const* out) {
@@ -111,12 +136,25 @@ void block_rows(const float* x, const float* wk, const Dims& g, int64_t i,
   // 2 the odd float after the last tap is loaded too), i.e. je·S − pl + (kw−1)·d ≤ w.
   const int64_t jl = std::min((g.pl + S - 1) / S, g.wo);
   const int64_t jr = std::max(jl, std::min(g.wo, (g.w + g.pl - (g.kw - 1) * g.d) / S));
-  for (int q = 0; q < R; ++q) {
-    for (int64_t j = 0; j < jl; ++j) pixel<B, S>(x, wk, g, i + q, j, out[q]);
+  const bool border_vectors = g.wo >= 8 && vector_span(g, S) <= kMaxBorderSpan;
+  if (border_vectors) {
+    for (int64_t j = 0; j < jl; j += 8)
+      vectors<B, 1, R, S, true>(x, wk, g, i, std::min(j, g.wo - 8), out);
+  } else {
+    for (int q = 0; q < R; ++q) {
+      for (int64_t j = 0; j < jl; ++j) pixel<B, S>(x, wk, g, i + q, j, out[q]);
+    }
   }
   int64_t j = jl;
   for (; j + 16 <= jr; j += 16) vectors<B, 2, R, S>(x, wk, g, i, j, out);
   for (; j + 8 <= jr; j += 8) vectors<B, 1, R, S>(x, wk, g, i, j, out);
+  if (j < jr && jr - jl >= 8) {
+    vectors<B, 1, R, S>(x, wk, g, i, jr - 8, out);  // the inside tail, ending at jr
+    j = jr;
+  }
+  if (border_vectors) {
+    for (; j < g.wo; j += 8) vectors<B, 1, R, S, true>(x, wk, g, i, std::min(j, g.wo - 8), out);
+  }
   for (int q = 0; q < R; ++q) {
     for (int64_t t = j; t < g.wo; ++t) pixel<B, S>(x, wk, g, i + q, t, out[q]);
   }
