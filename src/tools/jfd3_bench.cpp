@@ -6,7 +6,9 @@
 //              [--runs N] [--warmup N] [--json OUT] [--no-peers] [--work-dir DIR]
 //
 // Each precision gets its own rows; the peers (float32) are timed once per size and thread
-// count, and every precision's ratios are taken against those same timings.
+// count, and every precision's ratios are taken against those same timings. With --threads 1
+// and 2 among the counts, the 1→2 speed-up is also measured with the two detectors taking turns
+// frame by frame (interleaved_scaling), which this machine's slow spells disturb less.
 //
 // --work-dir keeps the peers' input tensors and the ONNX exports in DIR and reuses an export found
 // there (exporting takes longer than timing; a later run in a quiet window then only times).
@@ -147,6 +149,62 @@ void print_scaling(nlohmann::json& report) {
     std::printf("%dx%d, %d thr, %s: %.1f ms per megapixel\n", c["size"][0].get<int>(),
                 c["size"][1].get<int>(), c["threads"].get<int>(), prec.c_str(),
                 c["jfd3_median_ms"].get<double>() / mp);
+  }
+}
+
+// The 1→2 thread speed-up measured frame by frame: a 1-thread and a 2-thread detector take turns
+// on the same input (which one goes first alternates), and each pair's ratio is taken. This
+// machine's slow spells last seconds, longer than a frame: they fall on both frames of a pair,
+// where the table's two rows, timed one after the other, may see one spell and not the other.
+void interleaved_scaling(const std::string& model, const cv::Mat& sample,
+                         const std::vector<std::pair<int, int>>& sizes,
+                         const std::vector<jfd3::Precision>& precisions, int runs, int warmup,
+                         nlohmann::json& report) {
+  for (const jfd3::Precision precision : precisions) {
+    jfd3::DetectorOptions opt;
+    opt.model_path = model;
+    opt.precision = precision;
+    opt.threads = 1;
+    jfd3::Detector one(opt);
+    opt.threads = 2;
+    jfd3::Detector two(opt);
+    const std::string prec = jfd3::precision_name(precision);
+    for (const auto& [h, w] : sizes) {
+      const cv::Mat frame = bench_frame(sample, h, w);
+      jfd3::DetectionResult r;
+      auto time_ms = [&](jfd3::Detector& det) {
+        const auto t0 = std::chrono::steady_clock::now();
+        det.detect(frame, r);
+        return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+            .count();
+      };
+      std::vector<double> ms1, ms2, ratio;
+      for (int i = 0; i < warmup + runs; ++i) {
+        double a, b;
+        if (i % 2 == 0) {
+          a = time_ms(one);
+          b = time_ms(two);
+        } else {
+          b = time_ms(two);
+          a = time_ms(one);
+        }
+        if (i < warmup) continue;
+        ms1.push_back(a);
+        ms2.push_back(b);
+        ratio.push_back(a / b);
+      }
+      const double med_ratio = stats(ratio).median, med1 = stats(ms1).median,
+                   med2 = stats(ms2).median;
+      std::printf(
+          "threads 1->2 at %dx%d, %s, interleaved (%d frame pairs): %.2fx median pair ratio "
+          "(medians %.2f / %.2f ms)\n",
+          h, w, prec.c_str(), runs, med_ratio, med1, med2);
+      report["speedup_1_to_2_interleaved"][prec][std::to_string(h) + "x" + std::to_string(w)] = {
+          {"median_pair_ratio", med_ratio},
+          {"median_ms_1", med1},
+          {"median_ms_2", med2},
+          {"pairs", runs}};
+    }
   }
 }
 
@@ -380,6 +438,17 @@ int main(int argc, char** argv) {
   }
   if (work_dir.empty()) fs::remove_all(tmp);
   print_scaling(report);
+  const auto has = [&](int t) {
+    return std::find(thread_counts.begin(), thread_counts.end(), t) != thread_counts.end();
+  };
+  if (has(1) && has(2)) {
+    try {
+      interleaved_scaling(model, sample, sizes, precisions, runs, warmup, report);
+    } catch (const jfd3::Error& e) {
+      std::cerr << "jfd3_bench: " << e.what() << "\n";
+      return 1;
+    }
+  }
   if (report.contains("params")) {
     std::printf("params %.3f M (inference path)", report["params"].get<double>() / 1e6);
     for (auto& [size, g] : report["gflops"].items())
