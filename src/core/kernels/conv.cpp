@@ -8,6 +8,7 @@
 #include "gemm_bf16.h"
 #include "jfd3/error.h"
 #include "jfd3/kernels/elementwise.h"
+#include "vec8.h"
 
 namespace jfd3 {
 namespace {
@@ -147,7 +148,15 @@ void im2col_tile(const float* x, int64_t cin, const Geometry& g, const Conv2dPar
           if (p.stride_w == 1) {
             std::copy(xr + l, xr + u, seg + l);
           } else {
-            for (int64_t j = l; j < u; ++j) seg[j] = xr[j * p.stride_w];
+            int64_t j = l;
+            if (p.stride_w == 2) {
+              // Eight columns at a time from 16 floats (the compiler leaves the strided loop
+              // scalar: it was half of the stem's 3×3 stride-2 conv). The odd float after the
+              // last one kept may lie past the row, so the last column is always left to the
+              // scalar loop.
+              for (; j + 8 < u; j += 8) detail::store8(seg + j, detail::load8_even(xr + 2 * j));
+            }
+            for (; j < u; ++j) seg[j] = xr[j * p.stride_w];
           }
           std::fill(seg + u, seg + j1, 0.0f);
         }

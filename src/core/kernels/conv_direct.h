@@ -4,7 +4,7 @@
 // to jfd3_core: Conv2d picks it and tests compare Conv2d against conv2d_ref.
 //
 // Why: the simple direct loop adds one tap at a time into the output row, i.e. it loads and
-// stores every output value cin·kh·kw times. Here up to four output channels × 16 pixels stay in
+// stores every output value cin·kh·kw times. Here up to four output channels × 24 pixels stay in
 // registers while all taps are summed, so each input vector is loaded once per block of four
 // output channels and each output value is stored once.
 #pragma once
