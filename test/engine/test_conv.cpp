@@ -55,9 +55,10 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {12, 12, 5, 2, 1, 12, 13, 17, 2, 2, 2, 2, Act::kReLU},  // depthwise 5x5 stride 2
       {16, 16, 4, 4, 1, 16, 16, 20, 0, 0, 0, 0, Act::kNone},  // SCA convpool 4x4 s4
       {12, 18, 3, 1, 2, 3, 14, 10, 2, 2, 2, 2, Act::kGELU},   // grouped + dilated
-      // The register-blocked direct kernel (stride 1): rows wide enough for its 16- and 8-pixel
-      // vectors plus scalar tails and borders, every block remainder (cout mod 4 = 1, 2, 3, 0).
-      {3, 2, 3, 1, 1, 1, 9, 45, 1, 1, 1, 1, Act::kReLU},     // fe.0-like, 45 = 1+16+16+8+3+1
+      // The register-blocked direct kernel (stride 1): rows wide enough for its 24-, 16- and
+      // 8-pixel vectors, overlapping tail vectors and border vectors, every block remainder
+      // (cout mod 4 = 1, 2, 3, 0).
+      {3, 2, 3, 1, 1, 1, 9, 45, 1, 1, 1, 1, Act::kReLU},     // fe.0-like, 45 = 1+24+16+3+1
       {2, 3, 3, 1, 1, 1, 7, 40, 1, 1, 1, 1, Act::kNone},     // fe.5-like
       {8, 5, 3, 1, 1, 1, 6, 33, 1, 1, 1, 1, Act::kReLU},     // 5 = 4 + 1
       {4, 7, 3, 1, 1, 1, 5, 26, 1, 1, 1, 1, Act::kNone},     // 7 = 4 + 3
@@ -75,8 +76,8 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {16, 16, 7, 1, 1, 16, 9, 40, 3, 3, 3, 3, Act::kNone},  // LePE-like 7x7 depthwise
       {2, 1, 3, 1, 1, 1, 1, 24, 1, 1, 1, 1, Act::kNone},     // one row: no pair
       // The same kernel at stride 2 (it loads 16 floats per 8 outputs and keeps the even ones):
-      // 16- and 8-pixel vectors, tails, borders, both parities of the width and the padding.
-      {3, 16, 3, 2, 1, 1, 9, 61, 1, 1, 1, 1, Act::kReLU},    // stem1: 31 = 1+16+8+6
+      // 24-, 16- and 8-pixel vectors, tails, borders, both parities of the width and the padding.
+      {3, 16, 3, 2, 1, 1, 9, 61, 1, 1, 1, 1, Act::kReLU},    // stem1: 31 = 1+24+5+1
       {16, 16, 3, 2, 1, 16, 8, 64, 1, 1, 1, 1, Act::kNone},  // depthwise downsample
       {4, 6, 2, 2, 1, 1, 6, 50, 0, 0, 0, 0, Act::kNone},     // 2x2 s2, no padding
       {3, 7, 3, 2, 2, 1, 10, 71, 2, 1, 0, 2, Act::kSiLU},    // dilated, asymmetric, 7 = 4+3
@@ -89,7 +90,7 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {4, 4, 3, 2, 1, 1, 6, 19, 1, 1, 1, 1, Act::kNone},       // stride 2, wo = 10
       {16, 16, 7, 1, 1, 16, 8, 11, 3, 3, 3, 3, Act::kNone},    // no inside vector
       {16, 16, 5, 1, 1, 16, 6, 20, 2, 2, 2, 2, Act::kSiLU},    // 2 + 16 inside + 2
-      {12, 12, 5, 1, 1, 12, 5, 40, 2, 2, 2, 2, Act::kReLU},    // 2 + 32 + 4 tail + 2
+      {12, 12, 5, 1, 1, 12, 5, 40, 2, 2, 2, 2, Act::kReLU},    // 2 + 24 + 8 + 4 tail + 2
       {2, 2, 3, 1, 30, 1, 4, 70, 30, 30, 30, 30, Act::kNone},  // span 68 > 64: scalar borders
       // im2col at stride 2: zero columns left and right of the copied ones, rows outside.
       {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},  // stem3-like
