@@ -10,6 +10,10 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
+// The most (query, class) pairs postprocess keeps: D-FINE's 300, as many as the decoder's queries
+// (dfine_decoder.h). It bounds max_detections, and NMS runs over that many before the top-K.
+constexpr int kMaxCandidates = 300;
+
 double ms_since(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
@@ -21,7 +25,7 @@ Detector::Detector(const DetectorOptions& options)
       pool_(options.threads),
       model_(Jfd3Model::load(options.model_path, options.precision)),
       pre_(options.preprocess) {
-  raw_.reserve(300);
+  raw_.reserve(kMaxCandidates);
 }
 
 Detector::~Detector() = default;
@@ -41,11 +45,11 @@ void Detector::detect(const cv::Mat& frame, DetectionResult& result) {
   model_.forward(input_, pool_, &result.times);
 
   t0 = Clock::now();
-  const int64_t k = std::max(0, std::min<int>(options_.max_detections, 300));
+  const int64_t k = std::max(0, std::min<int>(options_.max_detections, kMaxCandidates));
   const bool nms = options_.nms_iou > 0.0f && options_.nms_iou < 1.0f;
-  // With NMS the top-K is taken after suppression, from the best 300 (query, class) pairs.
+  // With NMS the top-K is taken after suppression, from the best kMaxCandidates.
   postprocess(model_.logits(), model_.boxes(), static_cast<float>(result.input_w),
-              static_cast<float>(result.input_h), nms ? 300 : k, raw_);
+              static_cast<float>(result.input_h), nms ? kMaxCandidates : k, raw_);
   if (nms) suppress_overlaps(raw_, options_.nms_iou, k);
   result.detections.reserve(static_cast<std::size_t>(k));  // allocates on the first frame only
   const float fw = static_cast<float>(frame.cols), fh = static_cast<float>(frame.rows);

@@ -109,6 +109,13 @@ cv::Mat bench_frame(const cv::Mat& sample, int h, int w) {
   return frame;
 }
 
+// Wall time of one Detector::detect, ms.
+double detect_ms(jfd3::Detector& det, const cv::Mat& frame, jfd3::DetectionResult& r) {
+  const auto t0 = std::chrono::steady_clock::now();
+  det.detect(frame, r);
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
 // The --rss-only child: the detector process at one size, nothing else.
 int rss_only(const std::string& model, const cv::Mat& sample, int h, int w, int threads,
              jfd3::Precision precision, int runs) {
@@ -172,21 +179,15 @@ void interleaved_scaling(const std::string& model, const cv::Mat& sample,
     for (const auto& [h, w] : sizes) {
       const cv::Mat frame = bench_frame(sample, h, w);
       jfd3::DetectionResult r;
-      auto time_ms = [&](jfd3::Detector& det) {
-        const auto t0 = std::chrono::steady_clock::now();
-        det.detect(frame, r);
-        return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
-            .count();
-      };
       std::vector<double> ms1, ms2, ratio;
       for (int i = 0; i < warmup + runs; ++i) {
         double a, b;
         if (i % 2 == 0) {
-          a = time_ms(one);
-          b = time_ms(two);
+          a = detect_ms(one, frame, r);
+          b = detect_ms(two, frame, r);
         } else {
-          b = time_ms(two);
-          a = time_ms(one);
+          b = detect_ms(two, frame, r);
+          a = detect_ms(one, frame, r);
         }
         if (i < warmup) continue;
         ms1.push_back(a);
@@ -320,11 +321,7 @@ int main(int argc, char** argv) {
           jfd3::DetectionResult r;
           std::vector<double> total, st[7];
           for (int i = 0; i < warmup + runs; ++i) {
-            const auto t0 = std::chrono::steady_clock::now();
-            det.detect(frame, r);
-            const double ms =
-                std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
-                    .count();
+            const double ms = detect_ms(det, frame, r);
             if (i < warmup) continue;
             total.push_back(ms);
             const jfd3::StageTimes& t = r.times;
