@@ -96,8 +96,13 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},  // stem3-like
       {24, 12, 3, 2, 2, 1, 15, 21, 2, 0, 1, 3, Act::kSiLU},  // dilated, asymmetric padding
       {20, 20, 3, 3, 1, 1, 13, 17, 1, 1, 1, 1, Act::kNone},  // stride 3
-      // im2col with several column tiles per thread (k = 144: 910 columns a tile).
+      // im2col with several column tiles per thread (k = 144: 432 columns a tile).
       {16, 24, 3, 1, 1, 1, 40, 60, 1, 1, 1, 1, Act::kReLU},
+      // The float32 GEMM's blocks of 4 rows × 24 columns: rows 4 + 2 and 8 + 3, columns one
+      // whole panel and two panels + 1, and a 1×1 with several tiles (k = 64: 1008 columns).
+      {8, 6, 1, 1, 1, 1, 4, 6, 0, 0, 0, 0, Act::kSiLU},
+      {9, 11, 1, 1, 1, 1, 7, 7, 0, 0, 0, 0, Act::kReLU},
+      {64, 16, 1, 1, 1, 1, 45, 50, 0, 0, 0, 0, Act::kNone},
   };
   std::mt19937 rng(7767517);
   for (const Case& c : cases) {

@@ -9,14 +9,15 @@
 // (depthwise loop; direct loop for tiny channel counts; 1×1 as a plain GEMM; im2col + GEMM
 // otherwise). im2col runs one column tile at a time in the thread pool's per-thread scratch
 // (ThreadPool::scratch), so a conv holds no per-size buffer and forward() allocates nothing once
-// the pool's scratch has grown on the first frame. With weights of Precision::kBfloat16 the two
-// GEMM algorithms run the bf16 kernel (src/core/kernels/gemm_bf16.h) and keep only its bf16
-// copy of the weights; the direct loops stay float32. conv2d_ref is the plain loop of the formula
-// above, kept compiled for tests.
+// the pool's scratch has grown on the first frame. The two GEMM algorithms keep only their packed
+// weights: float32 for src/core/kernels/gemm_f32.h, or with weights of Precision::kBfloat16 the
+// bf16 kernel's (src/core/kernels/gemm_bf16.h); the direct loops stay float32. conv2d_ref is the
+// plain loop of the formula above, kept compiled for tests.
 #pragma once
 
 #include <cstdint>
 #include <memory>
+#include <vector>
 
 #include "jfd3/kernels/activation.h"
 #include "jfd3/tensor.h"
@@ -26,7 +27,8 @@
 namespace jfd3 {
 namespace detail {
 struct Bf16Matrix;
-}
+struct F32Matrix;
+}  // namespace detail
 
 struct Conv2dParams {
   int stride_h = 1, stride_w = 1;
@@ -68,11 +70,11 @@ class Conv2d {
   void forward_add(ConstTensorView x, ConstTensorView residual, TensorView y,
                    ThreadPool& pool) const;
 
-  int64_t out_channels() const { return w_.weight.dim(0); }
+  int64_t out_channels() const { return weight_shape_[0]; }
   Algo algo() const { return algo_; }
   // Whether forward() runs the bf16 GEMM (bf16 weights and a GEMM algorithm, once prepared).
   bool runs_bf16() const { return bf16_ != nullptr; }
-  // The float32 weight is empty once prepare() has packed the bf16 copy (bf16 GEMMs only).
+  // The float32 weight is empty once prepare() has packed a GEMM's copy (the direct loops keep it).
   const ConvWeights& weights() const { return w_; }
   const Conv2dParams& params() const { return p_; }
   const Epilogue& epilogue() const { return epi_; }
@@ -80,14 +82,16 @@ class Conv2d {
 
  private:
   ConvWeights w_;
-  Shape weight_shape_;  // w_.weight's, kept when the bf16 GEMM releases the float32 copy
+  Shape weight_shape_;  // w_.weight's, kept when a GEMM releases the float32 copy
   Conv2dParams p_;
   Epilogue epi_;
   Algo algo_ = Algo::kIm2colGemm;
   Shape prepared_;
   bool fast_direct_ = false;  // kDirect/kDepthwise at stride 1 or 2: the register-blocked kernel
   Tensor packed_;             // its weights (detail::pack_direct_weights)
-  std::shared_ptr<const detail::Bf16Matrix> bf16_;  // the GEMM's bf16 weights; shared by copies
+  // The GEMM algorithms' packed weights, float32 (one per group) or bf16; shared by copies.
+  std::shared_ptr<const std::vector<detail::F32Matrix>> f32_;
+  std::shared_ptr<const detail::Bf16Matrix> bf16_;
 };
 
 }  // namespace jfd3

@@ -1,21 +1,17 @@
 #include "jfd3/kernels/conv.h"
 
-#include <Eigen/Core>
 #include <algorithm>
 #include <cstring>
 
 #include "conv_direct.h"
 #include "gemm_bf16.h"
+#include "gemm_f32.h"
 #include "jfd3/error.h"
 #include "jfd3/kernels/elementwise.h"
 #include "vec8.h"
 
 namespace jfd3 {
 namespace {
-
-using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using ConstRowMap = Eigen::Map<const RowMatrix, 0, Eigen::OuterStride<>>;
-using RowMap = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
 
 // Below this many multiply-adds per output pixel a GEMM's packing costs more than it saves
 // (perf_notes.md: 10–25 GFLOPS for M = 2..8 in every library), so small convs run a direct loop.
@@ -66,42 +62,35 @@ inline void accumulate_row(const float* xc, const Geometry& g, const Conv2dParam
   }
 }
 
-// y = post_scale·act(y + bias) + post_bias over one output row, vectorised.
-void apply_epilogue(const Epilogue& epi, float bias, float* y, int64_t n) {
-  for (int64_t k = 0; k < n; ++k) y[k] += bias;
+// y = post_scale·act(y) + post_bias over one output row (the GEMMs start from the bias).
+void finish_row(const Epilogue& epi, float* y, int64_t n) {
   activate_inplace(epi.act, y, n);
   if (epi.post_scale != 1.0f || epi.post_bias != 0.0f) {
     for (int64_t k = 0; k < n; ++k) y[k] = epi.post_scale * y[k] + epi.post_bias;
   }
 }
 
-// Y[m, n] = W[m, k] · X[k, n] (row-major, with row strides), then the epilogue per row.
-//
-// Eigen's GEMM packs at most m·k floats of W and k·n of X, on the stack up to
-// EIGEN_STACK_ALLOCATION_LIMIT bytes and on the heap above it. Tiles that keep both within the
-// limit keep the frame loop free of heap allocations (the limit is raised for jfd3_core in
-// CMakeLists.txt so that the tiles stay large enough for Eigen to be efficient).
-constexpr int64_t kMaxPackedFloats = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float);
-
-void gemm_tiled(const float* w, int64_t m, int64_t k, const float* x, int64_t x_stride, int64_t n,
-                float* y, int64_t y_stride, const float* bias, const Epilogue& epi) {
-  const int64_t tile = std::max<int64_t>(1, kMaxPackedFloats / k);
-  for (int64_t c0 = 0; c0 < n; c0 += tile) {
-    const int64_t cols = std::min(tile, n - c0);
-    ConstRowMap X(x + c0, k, cols, Eigen::OuterStride<>(x_stride));
-    for (int64_t r0 = 0; r0 < m; r0 += tile) {
-      const int64_t rows = std::min(tile, m - r0);
-      ConstRowMap W(w + r0 * k, rows, k, Eigen::OuterStride<>(k));
-      RowMap Y(y + r0 * y_stride + c0, rows, cols, Eigen::OuterStride<>(y_stride));
-      Y.noalias() = W * X;
-      for (int64_t o = 0; o < rows; ++o) apply_epilogue(epi, bias[r0 + o], &Y(o, 0), cols);
-    }
-  }
+// y = post_scale·act(y + bias) + post_bias over one output row.
+void apply_epilogue(const Epilogue& epi, float bias, float* y, int64_t n) {
+  for (int64_t k = 0; k < n; ++k) y[k] += bias;
+  finish_row(epi, y, n);
 }
 
-// As gemm_tiled with the bf16 kernel: the same column tiles (the packed X of one, k·tile·2 bytes,
-// stays in L2), scratch from bf16_tile_scratch.
-int64_t bf16_tile(int64_t k) { return std::max<int64_t>(32, kMaxPackedFloats / k / 32 * 32); }
+// Columns per float32 GEMM call: the packed X (k × tile) fills kGemmTileFloats, whole panels.
+int64_t f32_tile(int64_t k) {
+  return std::max<int64_t>(1, detail::kGemmTileFloats / k / detail::kGemmCols) * detail::kGemmCols;
+}
+
+// Y rows [0, m) × columns [c0, c0 + n) of one GEMM call: its epilogue while they are in cache.
+void finish_tile(const Epilogue& epi, int64_t m, float* y, int64_t y_stride, int64_t n) {
+  if (epi.act == Act::kNone && epi.post_scale == 1.0f && epi.post_bias == 0.0f) return;
+  for (int64_t o = 0; o < m; ++o) finish_row(epi, y + o * y_stride, n);
+}
+
+// The bf16 kernel's column tiles: the packed X of one (k·tile·2 bytes) stays in L2; scratch from
+// bf16_tile_scratch.
+constexpr int64_t kBf16TileFloats = 131072;
+int64_t bf16_tile(int64_t k) { return std::max<int64_t>(32, kBf16TileFloats / k / 32 * 32); }
 int64_t bf16_tile_scratch(int64_t k, int64_t n) {
   return detail::gemm_bf16_scratch_floats(k, std::min(bf16_tile(k), n));
 }
@@ -117,18 +106,20 @@ void gemm_bf16_tiled(const detail::Bf16Matrix& w, const float* x, int64_t x_stri
   }
 }
 
-// im2col of output pixels [q0, q1): row (c, a, b) of `col` (row stride q1 − q0) holds
+// im2col of output pixels [q0, q1), one row of the column matrix at a time: row (c, a, b) holds
 // x[c, i·s − pt + a·d, j·s − pl + b·d] for each output pixel q = i·wo + j, zero outside the map.
-// Walked one output row segment at a time: zeros left and right of the columns inside the map
-// and a copy (stride 1) or a strided gather between them, so the inner loops have no branch.
+// Each row is made in `row` (q1 − q0 floats) and handed to emit(row index, row): the float32 path
+// packs it straight into the GEMM's panels, the bf16 path copies it into its column matrix. Walked
+// one output row segment at a time: zeros left and right of the columns inside the map and a copy
+// (stride 1) or a strided gather between them, so the inner loops have no branch.
+template <typename Emit>
 void im2col_tile(const float* x, int64_t cin, const Geometry& g, const Conv2dParams& p, int64_t q0,
-                 int64_t q1, float* col) {
-  const int64_t n = q1 - q0;
+                 int64_t q1, float* row, Emit&& emit) {
   for (int64_t c = 0; c < cin; ++c) {
     const float* xc = x + c * g.h * g.w;
     for (int64_t a = 0; a < g.kh; ++a) {
       for (int64_t b = 0; b < g.kw; ++b) {
-        float* dst = col + ((c * g.kh + a) * g.kw + b) * n - q0;
+        float* dst = row - q0;
         const int64_t off = b * p.dilation - p.pad_left;
         int64_t in0, in1;
         columns_inside(g, p, off, &in0, &in1);
@@ -160,6 +151,7 @@ void im2col_tile(const float* x, int64_t cin, const Geometry& g, const Conv2dPar
           }
           std::fill(seg + u, seg + j1, 0.0f);
         }
+        emit((c * g.kh + a) * g.kw + b, static_cast<const float*>(row));
       }
     }
   }
@@ -233,9 +225,23 @@ void Conv2d::prepare(const Shape& in) {
   if (fast_direct_ && packed_.data() == nullptr) {
     packed_ = detail::pack_direct_weights(w_.weight, p_.groups);
   }
-  // bf16 for ungrouped GEMMs (the model has no grouped conv that is not depthwise).
-  const bool gemm = (algo_ == Algo::kGemm1x1 || algo_ == Algo::kIm2colGemm) && p_.groups == 1;
-  if (gemm && w_.precision == Precision::kBfloat16 && bf16_ == nullptr) {
+  // The GEMM algorithms run packed weights: float32 per group, bf16 for ungrouped GEMMs (the
+  // model has no grouped conv that is not depthwise); grouped bf16 convs stay float32.
+  const bool gemm = algo_ == Algo::kGemm1x1 || algo_ == Algo::kIm2colGemm;
+  const int64_t cout_g = g.cout / p_.groups;
+  const bool bf16 = w_.precision == Precision::kBfloat16 && p_.groups == 1;
+  if (gemm && !bf16 && f32_ == nullptr) {
+    // One packed matrix per group; the algorithm depends on the weights' shape only, so the
+    // float32 weight is dead from here on, as for bf16 below (the packed copy replaces it).
+    auto packs = std::make_shared<std::vector<detail::F32Matrix>>();
+    const int64_t k = cin_g * g.kh * g.kw;
+    for (int64_t grp = 0; grp < p_.groups; ++grp) {
+      packs->push_back(detail::pack_f32_weights(w_.weight.data() + grp * cout_g * k, cout_g, k));
+    }
+    f32_ = std::move(packs);
+    w_.weight = Tensor();
+  }
+  if (gemm && bf16 && bf16_ == nullptr) {
     if (!precision_supported(w_.precision)) {
       throw Error("Conv2d", precision_unsupported_reason(w_.precision));
     }
@@ -320,19 +326,26 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
             64);
         return;
       }
-      pool.parallel_for(
+      const detail::F32Matrix& w = (*f32_)[0];
+      const int64_t tile = f32_tile(g.cin);
+      pool.parallel_for_chunks(
           hw,
-          [&](int64_t begin, int64_t end) {
-            gemm_tiled(wt, g.cout, g.cin, x.data() + begin, hw, end - begin, y.data() + begin, hw,
-                       bias, epi_);
+          [&](int chunk, int64_t begin, int64_t end) {
+            float* xp =
+                pool.scratch(chunk, detail::packed_x_floats(g.cin, std::min(tile, end - begin)));
+            for (int64_t t0 = begin; t0 < end; t0 += tile) {
+              const int64_t cols = std::min(tile, end - t0);
+              detail::gemm_f32(w, x.data() + t0, hw, cols, bias, xp, y.data() + t0, hw);
+              finish_tile(epi_, g.cout, y.data() + t0, hw, cols);
+            }
           },
           64);
       return;
     }
     case Algo::kIm2colGemm: {
       // im2col one column tile at a time into the thread's scratch, then its GEMM: the tile
-      // (k × tile floats, at most the GEMM's packing limit) is still in L2 when the GEMM reads
-      // it, and no conv keeps a whole [k, H_out·W_out] matrix alive between frames.
+      // (k × tile floats, packed as it is made) is still in L2 when the GEMM reads it, and no
+      // conv keeps a whole [k, H_out·W_out] matrix alive between frames.
       const int64_t k = cin_g * g.kh * g.kw;
       if (bf16_ != nullptr) {
         // The fp32 column tile, then its bf16 pairs behind it (64-byte aligned: 16 floats).
@@ -342,10 +355,14 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
             [&](int chunk, int64_t begin, int64_t end) {
               const int64_t cols_max = std::min(tile, end - begin);
               const int64_t col_floats = (k * cols_max + 15) / 16 * 16;
-              float* col = pool.scratch(chunk, col_floats + bf16_tile_scratch(k, cols_max));
+              const int64_t pairs = bf16_tile_scratch(k, cols_max);
+              float* col = pool.scratch(chunk, col_floats + pairs + cols_max);
+              float* row = col + col_floats + pairs;
               for (int64_t t0 = begin; t0 < end; t0 += tile) {
                 const int64_t t1 = std::min(end, t0 + tile), cols = t1 - t0;
-                im2col_tile(x.data(), g.cin, g, p_, t0, t1, col);
+                im2col_tile(x.data(), g.cin, g, p_, t0, t1, row, [&](int64_t i, const float* r) {
+                  std::copy(r, r + cols, col + i * cols);
+                });
                 gemm_bf16_tiled(*bf16_, col, cols, cols, col + col_floats, y.data() + t0, hw, bias,
                                 epi_);
               }
@@ -353,17 +370,25 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
             64);
         return;
       }
-      const int64_t tile = std::max<int64_t>(16, kMaxPackedFloats / k);
+      const int64_t tile = f32_tile(k);
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
+        const detail::F32Matrix& w = (*f32_)[grp];
+        const float* xg = x.data() + grp * cin_g * g.h * g.w;
+        float* yg = y.data() + grp * cout_g * hw;
         pool.parallel_for_chunks(
             hw,
             [&](int chunk, int64_t begin, int64_t end) {
-              float* col = pool.scratch(chunk, k * std::min(tile, end - begin));
+              const int64_t cols_max = std::min(tile, end - begin);
+              const int64_t packed = (detail::packed_x_floats(k, cols_max) + 15) / 16 * 16;
+              float* xp = pool.scratch(chunk, packed + cols_max);
+              float* row = xp + packed;
               for (int64_t t0 = begin; t0 < end; t0 += tile) {
                 const int64_t t1 = std::min(end, t0 + tile), cols = t1 - t0;
-                im2col_tile(x.data() + grp * cin_g * g.h * g.w, cin_g, g, p_, t0, t1, col);
-                gemm_tiled(wt + grp * cout_g * k, cout_g, k, col, cols, cols,
-                           y.data() + grp * cout_g * hw + t0, hw, bias + grp * cout_g, epi_);
+                im2col_tile(xg, cin_g, g, p_, t0, t1, row, [&](int64_t i, const float* r) {
+                  detail::pack_x_row(r, i, k, cols, xp);
+                });
+                detail::gemm_f32_packed(w, xp, cols, bias + grp * cout_g, yg + t0, hw);
+                finish_tile(epi_, cout_g, yg + t0, hw, cols);
               }
             },
             64);

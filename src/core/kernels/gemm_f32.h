@@ -1,0 +1,54 @@
+// The float32 GEMM of Conv2d's 1×1 and im2col paths: Y[m, n] = W[m, k] · X[k, n] + bias[m], X and
+// Y row-major with row strides. Internal to jfd3_core; test_conv compares the convs that take it
+// (row and column remainders of the register block, several tiles) with conv2d_ref.
+//
+// Why not Eigen's: Eigen repacks W on every call, zero-fills Y before the product and reads X
+// through its own tiling; here W is packed once (at prepare()), the accumulators start from the
+// bias, and X is packed per call into column panels read strictly in order (X's rows lie a whole
+// map apart, often a multiple of 4 KiB, so reading K of them side by side thrashes one L1 set).
+//
+// Layouts:
+//   W: blocks of kGemmRows rows, [block][i][r] = W[block·kGemmRows + r, i], zero rows past m: the
+//      micro-kernel broadcasts one float per row and step i.
+//   X: packed per call into scratch as [panel of kGemmCols columns][i][column], zero past n.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+namespace jfd3 {
+namespace detail {
+
+constexpr int64_t kGemmRows = 4;   // rows of W (output channels) per micro-kernel
+constexpr int64_t kGemmCols = 24;  // columns of X (pixels) per micro-kernel: three vectors of 8
+
+struct F32Matrix {
+  int64_t rows = 0, depth = 0;  // m and k
+  std::vector<float> packed;    // (m rounded up to kGemmRows) · k floats
+};
+
+// W [m, k] row-major (row stride k).
+F32Matrix pack_f32_weights(const float* w, int64_t m, int64_t k);
+
+// Floats of a packed X of depth k and n columns.
+int64_t packed_x_floats(int64_t k, int64_t n);
+
+// Row i (n floats) of an X of depth k into its packed panels xp: im2col packs each row as it makes
+// it, so the column matrix never exists unpacked.
+void pack_x_row(const float* row, int64_t i, int64_t k, int64_t n, float* xp);
+
+// Y[0..m, 0..n) = W · X + bias from X's packed panels (all k rows packed), Y row-major with row
+// stride y_stride. Keep k · n to an L2 (kGemmTileFloats) per call.
+void gemm_f32_packed(const F32Matrix& w, const float* xp, int64_t n, const float* bias, float* y,
+                     int64_t y_stride);
+
+// The packed X per call that stays in a 512 KiB L2 next to the row block's weights and Y's tile.
+constexpr int64_t kGemmTileFloats = 65536;
+
+// Y = W · X[0..k, 0..n) + bias with X row-major (row stride x_stride): packs X into xp
+// (packed_x_floats(k, n) floats), then gemm_f32_packed.
+void gemm_f32(const F32Matrix& w, const float* x, int64_t x_stride, int64_t n, const float* bias,
+              float* xp, float* y, int64_t y_stride);
+
+}  // namespace detail
+}  // namespace jfd3
