@@ -57,16 +57,20 @@ Tensor::Tensor(Shape shape, const std::vector<float>& values) {
   std::copy(values.begin(), values.end(), data());
 }
 
-Tensor::Tensor(const Tensor& other) {
-  reshape(other.shape_);
-  if (numel()) std::memcpy(data(), other.data(), numel() * sizeof(float));
-}
+Tensor::Tensor(const Tensor& other) { *this = other; }
 
 Tensor& Tensor::operator=(const Tensor& other) {
-  if (this != &other) {
-    reshape(other.shape_);
-    if (numel()) std::memcpy(data(), other.data(), numel() * sizeof(float));
+  if (this == &other) return *this;
+  if (other.data() == nullptr) {
+    // A tensor without storage (default-made, or a weight released after packing) copies as one:
+    // its rank-0 shape counts one element, which is not there to copy.
+    data_.reset();
+    capacity_ = 0;
+    shape_ = other.shape_;
+    return *this;
   }
+  reshape(other.shape_);
+  if (numel()) std::memcpy(data(), other.data(), numel() * sizeof(float));
   return *this;
 }
 

@@ -24,10 +24,8 @@ Tensor random_tensor(Shape s, std::mt19937& rng, float stddev = 1.0f) {
 }
 
 LinearWeights random_linear(int64_t in, int64_t out, std::mt19937& rng) {
-  LinearWeights w;
-  w.weight = random_tensor(Shape{out, in}, rng, 1.0f / std::sqrt(float(in)));
-  w.bias = random_tensor(Shape{out}, rng, 0.1f);
-  return w;
+  Tensor weight = random_tensor(Shape{out, in}, rng, 1.0f / std::sqrt(float(in)));
+  return make_linear(std::move(weight), random_tensor(Shape{out}, rng, 0.1f), Precision::kFloat32);
 }
 
 TEST(MultiheadAttention, MatchesReferenceOverSweptShapes) {
@@ -59,8 +57,10 @@ TEST(MultiheadAttention, MatchesReferenceOverSweptShapes) {
         mha.forward(x, p, y, pool);
         Tensor inplace = x;
         mha.forward(inplace, p, inplace, pool);
+        // 2e-5: float32 rounding of two summation orders over 300 tokens of three GEMMs and a
+        // soft-max (measured up to 1.1e-5 against the reference loop).
         for (int64_t i = 0; i < y.numel(); ++i) {
-          ASSERT_NEAR(y[i], ref[i], 1e-5f * std::max(1.0f, std::abs(ref[i])))
+          ASSERT_NEAR(y[i], ref[i], 2e-5f * std::max(1.0f, std::abs(ref[i])))
               << "tokens=" << c.tokens << " d=" << c.d << " heads=" << c.heads
               << " pos=" << with_pos << " threads=" << threads << " at " << i;
           ASSERT_EQ(inplace[i], y[i]) << "y aliasing x, at " << i;

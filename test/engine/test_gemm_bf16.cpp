@@ -175,7 +175,8 @@ TEST(GemmBf16, LinearPrecisionFollowsTheWeights) {
   EXPECT_EQ(deep.weight.rank(), 0);
   EXPECT_EQ(deep.in_features(), 64);
   EXPECT_EQ(deep.out_features(), 8);
-  EXPECT_EQ(shallow.weight.shape(), (Shape{8, kMinBf16Depth - 1}));
+  EXPECT_NE(shallow.f32, nullptr);
+  EXPECT_EQ(shallow.in_features(), kMinBf16Depth - 1);
   // Slicing and stacking read float32 rows: made in the precision asked for, refused once packed.
   EXPECT_NE(slice_linear(fp32, 2, 6, Precision::kBfloat16).bf16, nullptr);
   EXPECT_NE(stack_linear(fp32, fp32, Precision::kBfloat16).bf16, nullptr);

@@ -23,10 +23,8 @@ Tensor random_tensor(Shape s, std::mt19937& rng, float mean = 0.0f, float stddev
 }
 
 LinearWeights random_linear(int64_t in, int64_t out, std::mt19937& rng) {
-  LinearWeights w;
-  w.weight = random_tensor(Shape{out, in}, rng, 0.0f, 1.0f / std::sqrt(float(in)));
-  w.bias = random_tensor(Shape{out}, rng);
-  return w;
+  Tensor weight = random_tensor(Shape{out, in}, rng, 0.0f, 1.0f / std::sqrt(float(in)));
+  return make_linear(std::move(weight), random_tensor(Shape{out}, rng), Precision::kFloat32);
 }
 
 TEST(Linear, MatchesReferenceOverSweptShapes) {
@@ -63,7 +61,7 @@ TEST(Linear, SliceAndStack) {
   std::mt19937 rng(1);
   const LinearWeights a = random_linear(9, 5, rng), b = random_linear(9, 3, rng);
   const LinearWeights s = stack_linear(a, b, Precision::kFloat32);
-  ASSERT_EQ(s.weight.shape(), (Shape{8, 9}));
+  ASSERT_EQ(linear_float_weight(s).shape(), (Shape{8, 9}));
   const Tensor x = random_tensor(Shape{4, 9}, rng);
   Tensor ys(Shape{4, 8}), ya(Shape{4, 5}), yb(Shape{4, 3}), yback(Shape{4, 3});
   linear_ref(x, s, Act::kNone, ys);

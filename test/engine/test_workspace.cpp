@@ -1,6 +1,7 @@
 // Workspace: tensors of one module get disjoint storage, the next module's region starts over the
 // same memory, the arena is as large as the largest region, and borrowed storage is never freed by
-// the tensor (a double free would abort under the allocator's checks).
+// the tensor (a double free would abort under the allocator's checks). Also how a Tensor without
+// storage copies.
 #include <gtest/gtest.h>
 
 #include <cstdint>
@@ -15,6 +16,27 @@ using jfd3::Workspace;
 
 bool disjoint(const Tensor& a, const Tensor& b) {
   return a.data() + a.numel() <= b.data() || b.data() + b.numel() <= a.data();
+}
+
+// A weight released after packing (Conv2d, Linear) is a default Tensor: rank 0, no storage. The
+// layers holding one are copied (MultiheadAttention copies its LinearWeights), and such a copy
+// used to read one float from a null pointer.
+TEST(Tensor, CopiesWithoutStorageAsWithoutStorage) {
+  const Tensor empty;
+  const Tensor copy = empty;
+  EXPECT_EQ(copy.data(), nullptr);
+  EXPECT_EQ(copy.rank(), 0);
+  Tensor full(Shape{2, 3});
+  full.fill(1.5f);
+  full = empty;
+  EXPECT_EQ(full.data(), nullptr);
+  EXPECT_EQ(full.rank(), 0);
+  full = Tensor(Shape{4});
+  full.fill(2.0f);
+  const Tensor again = full;
+  ASSERT_EQ(again.shape(), (Shape{4}));
+  EXPECT_NE(again.data(), full.data());
+  EXPECT_EQ(again[3], 2.0f);
 }
 
 TEST(Workspace, ModulesShareOneArenaSizedByTheLargest) {

@@ -71,6 +71,7 @@ void attention_ref(ConstTensorView x, ConstTensorView pos, const MhaWeights& w, 
                                      y.shape().str() + " for d = " + std::to_string(d));
   }
   // Test-only reference: plain vectors are fine here.
+  const Tensor wqk = linear_float_weight(w.qk), wv = linear_float_weight(w.v);
   std::vector<float> q(t * d), k(t * d), v(t * d), o(t * d), s(t);
   for (int64_t i = 0; i < t; ++i) {
     for (int64_t r = 0; r < d; ++r) {
@@ -78,9 +79,9 @@ void attention_ref(ConstTensorView x, ConstTensorView pos, const MhaWeights& w, 
       for (int64_t c = 0; c < d; ++c) {
         const float xv = x[i * d + c];
         const float xp = pos.data() != nullptr ? xv + pos[i * d + c] : xv;
-        aq += xp * w.qk.weight[r * d + c];  // already scaled by 1/√hd
-        ak += xp * w.qk.weight[(d + r) * d + c];
-        av += xv * w.v.weight[r * d + c];
+        aq += xp * wqk[r * d + c];  // already scaled by 1/√hd
+        ak += xp * wqk[(d + r) * d + c];
+        av += xv * wv[r * d + c];
       }
       q[i * d + r] = aq;
       k[i * d + r] = ak;

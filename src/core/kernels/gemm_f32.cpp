@@ -17,21 +17,42 @@ static_assert(kGemmRows * kVectors + kVectors + 1 <= 16, "the block must fit the
 
 int64_t round_up(int64_t v, int64_t to) { return (v + to - 1) / to * to; }
 
+// The broadcast side of a block, value of row r at step i: the packed weights ([i][r], the conv
+// form) or kGemmRows token rows of a Linear's input (row-major, the token-major form).
+struct PackedRows {
+  const float* p;
+  float at(int r, int64_t i) const { return p[i * kGemmRows + r]; }
+};
+struct TokenRows {
+  const float* row[kGemmRows];  // rows past the block's count repeat its last row (not stored)
+  float at(int r, int64_t i) const { return row[r][i]; }
+};
+
 // Rows [0, rows) × columns [0, cols) of one block (rows ≤ kGemmRows, cols ≤ kGemmCols):
-// acc = bias + Σ_i w[i][r] · x[i][c], summed in the order of i (each lane as conv2d_ref sums).
-inline void micro_kernel(const float* wb, const float* xb, int64_t k, const float* bias,
-                         int64_t rows, int64_t cols, float* y, int64_t y_stride) {
+// acc = bias + Σ_i a(r, i) · xb[i][c], summed in the order of i (each lane as the reference loops
+// sum). The bias is per row in the conv form and per column (output feature) in the token form.
+template <typename A, bool kBiasPerColumn>
+inline void micro_kernel(const A& a, const float* xb, int64_t k, const float* bias, int64_t rows,
+                         int64_t cols, float* y, int64_t y_stride) {
   V8 acc[kGemmRows][kVectors];
-  for (int r = 0; r < kGemmRows; ++r) {
-    const float b = r < rows ? bias[r] : 0.0f;
-    for (int v = 0; v < kVectors; ++v) acc[r][v] = V8{} + b;
+  if (kBiasPerColumn) {
+    float b[kGemmCols] = {};
+    std::memcpy(b, bias, sizeof(float) * cols);
+    for (int r = 0; r < kGemmRows; ++r) {
+      for (int v = 0; v < kVectors; ++v) acc[r][v] = load8(b + 8 * v);
+    }
+  } else {
+    for (int r = 0; r < kGemmRows; ++r) {
+      const float b = r < rows ? bias[r] : 0.0f;
+      for (int v = 0; v < kVectors; ++v) acc[r][v] = V8{} + b;
+    }
   }
-  for (int64_t i = 0; i < k; ++i, wb += kGemmRows, xb += kGemmCols) {
+  for (int64_t i = 0; i < k; ++i, xb += kGemmCols) {
     V8 xv[kVectors];
     for (int v = 0; v < kVectors; ++v) xv[v] = load8(xb + 8 * v);
     for (int r = 0; r < kGemmRows; ++r) {
-      const float wv = wb[r];
-      for (int v = 0; v < kVectors; ++v) acc[r][v] += wv * xv[v];
+      const float av = a.at(r, i);
+      for (int v = 0; v < kVectors; ++v) acc[r][v] += av * xv[v];
     }
   }
   if (cols == kGemmCols) {
@@ -84,8 +105,9 @@ void gemm_f32_packed(const F32Matrix& w, const float* xp, int64_t n, const float
     const float* wb = w.packed.data() + r0 * k;
     const int64_t rows = std::min(kGemmRows, w.rows - r0);
     for (int64_t j0 = 0; j0 < n; j0 += kGemmCols) {
-      micro_kernel(wb, xp + j0 * k, k, bias + r0, rows, std::min(kGemmCols, n - j0),
-                   y + r0 * y_stride + j0, y_stride);
+      micro_kernel<PackedRows, false>(PackedRows{wb}, xp + j0 * k, k, bias + r0, rows,
+                                      std::min(kGemmCols, n - j0), y + r0 * y_stride + j0,
+                                      y_stride);
     }
   }
 }
@@ -95,6 +117,44 @@ void gemm_f32(const F32Matrix& w, const float* x, int64_t x_stride, int64_t n, c
   // Row by row, so that X is read in order.
   for (int64_t i = 0; i < w.depth; ++i) pack_x_row(x + i * x_stride, i, w.depth, n, xp);
   gemm_f32_packed(w, xp, n, bias, y, y_stride);
+}
+
+F32Matrix pack_f32_transposed(const float* w, int64_t n, int64_t k) {
+  F32Matrix out;
+  out.rows = n;
+  out.depth = k;
+  out.packed.assign(static_cast<size_t>(round_up(n, kGemmCols) * k), 0.0f);
+  for (int64_t o = 0; o < n; ++o) {
+    for (int64_t i = 0; i < k; ++i)
+      out.packed[(o / kGemmCols * k + i) * kGemmCols + o % kGemmCols] = w[o * k + i];
+  }
+  return out;
+}
+
+void unpack_f32_transposed(const F32Matrix& wt, float* w) {
+  const int64_t n = wt.rows, k = wt.depth;
+  for (int64_t o = 0; o < n; ++o) {
+    for (int64_t i = 0; i < k; ++i)
+      w[o * k + i] = wt.packed[(o / kGemmCols * k + i) * kGemmCols + o % kGemmCols];
+  }
+}
+
+void gemm_f32_rows(const F32Matrix& wt, const float* x, int64_t tokens, const float* bias, float* y,
+                   int64_t y_stride) {
+  const int64_t k = wt.depth, n = wt.rows;
+  // Panels outside, token blocks inside: a panel (k · 96 bytes) stays in L1 while the block's
+  // rows stream past it.
+  for (int64_t j0 = 0; j0 < n; j0 += kGemmCols) {
+    const float* panel = wt.packed.data() + j0 * k;
+    const int64_t cols = std::min(kGemmCols, n - j0);
+    for (int64_t t0 = 0; t0 < tokens; t0 += kGemmRows) {
+      const int64_t rows = std::min(kGemmRows, tokens - t0);
+      TokenRows a;
+      for (int r = 0; r < kGemmRows; ++r) a.row[r] = x + (t0 + std::min<int64_t>(r, rows - 1)) * k;
+      micro_kernel<TokenRows, true>(a, panel, k, bias + j0, rows, cols, y + t0 * y_stride + j0,
+                                    y_stride);
+    }
+  }
 }
 
 }  // namespace detail

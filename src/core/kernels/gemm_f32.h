@@ -1,6 +1,6 @@
-// The float32 GEMM of Conv2d's 1×1 and im2col paths: Y[m, n] = W[m, k] · X[k, n] + bias[m], X and
-// Y row-major with row strides. Internal to jfd3_core; test_conv compares the convs that take it
-// (row and column remainders of the register block, several tiles) with conv2d_ref.
+// The float32 GEMM of Conv2d's 1×1 and im2col paths and of Linear: Y[m, n] = W[m, k] · X[k, n] +
+// bias[m], X and Y row-major with row strides. Internal to jfd3_core; test_conv compares the convs
+// that take it (row and column remainders of the register block, several tiles) with conv2d_ref.
 //
 // Why not Eigen's: Eigen repacks W on every call, zero-fills Y before the product and reads X
 // through its own tiling; here W is packed once (at prepare()), the accumulators start from the
@@ -49,6 +49,17 @@ constexpr int64_t kGemmTileFloats = 65536;
 // (packed_x_floats(k, n) floats), then gemm_f32_packed.
 void gemm_f32(const F32Matrix& w, const float* x, int64_t x_stride, int64_t n, const float* bias,
               float* xp, float* y, int64_t y_stride);
+
+// The token-major form for Linear (y[t, :] = W · x[t, :] + b) swaps the roles: W [n, k] (a
+// Linear's [out, in]) is the packed column side, [panel of kGemmCols outputs][i][output], zero
+// past n (rows = n, depth = k), and kGemmRows token rows at a time are broadcast as they lie.
+F32Matrix pack_f32_transposed(const float* w, int64_t n, int64_t k);
+// W [n, k] back from its packed form (at load: slicing and stacking linears, the reference loop).
+void unpack_f32_transposed(const F32Matrix& wt, float* w);
+// Y[t, o] = bias[o] + Σ_i X[t, i] · W[o, i] for t < tokens, o < n; X [tokens, k] row-major (row
+// stride k), Y with row stride y_stride. No scratch, so concurrent calls share nothing.
+void gemm_f32_rows(const F32Matrix& wt, const float* x, int64_t tokens, const float* bias, float* y,
+                   int64_t y_stride);
 
 }  // namespace detail
 }  // namespace jfd3

@@ -1,23 +1,14 @@
 #include "jfd3/kernels/linear.h"
 
-#include <Eigen/Core>
 #include <algorithm>
 #include <cstring>
 
 #include "gemm_bf16.h"
+#include "gemm_f32.h"
 #include "jfd3/error.h"
 
 namespace jfd3 {
 namespace {
-
-using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using ConstRowMap = Eigen::Map<const RowMatrix>;
-using RowMap = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
-
-// Eigen's GEMM packs at most m·k floats of the left and k·n of the right operand and takes those
-// buffers from the stack up to EIGEN_STACK_ALLOCATION_LIMIT bytes, from the heap above it. Tiles
-// of at most this many floats per operand keep the frame loop free of heap allocations.
-constexpr int64_t kMaxPackedFloats = EIGEN_STACK_ALLOCATION_LIMIT / sizeof(float);
 
 // A block of tokens is worth a task of its own above this many multiply-adds; below it the
 // hand-off costs more than the work (the decoder heads have out = 1 or 4).
@@ -32,33 +23,47 @@ void check(ConstTensorView x, const LinearWeights& w, ConstTensorView y, const c
   }
 }
 
-// slice_linear and stack_linear copy float32 rows, which a packed linear no longer has.
-void require_float(const LinearWeights& w, const char* op) {
-  if (w.bf16 != nullptr) {
-    throw Error(op, "needs the float32 weights, and this linear keeps only its bf16 copy");
-  }
-}
-
 }  // namespace
 
-int64_t LinearWeights::in_features() const { return bf16 ? bf16->depth : weight.dim(1); }
-int64_t LinearWeights::out_features() const { return bf16 ? bf16->rows : weight.dim(0); }
+int64_t LinearWeights::in_features() const {
+  return bf16 ? bf16->depth : f32 ? f32->depth : weight.dim(1);
+}
+int64_t LinearWeights::out_features() const {
+  return bf16 ? bf16->rows : f32 ? f32->rows : weight.dim(0);
+}
 
 LinearWeights make_linear(Tensor weight, Tensor bias, Precision precision) {
   LinearWeights l;
   l.weight = std::move(weight);
   l.bias = std::move(bias);
   l.precision = precision;
-  const int64_t in = l.in_features();
+  if (l.weight.rank() != 2 || l.bias.numel() != l.weight.dim(0)) {
+    throw Error("linear", "weight " + l.weight.shape().str() + " and bias " + l.bias.shape().str() +
+                              " are not [out, in] and [out]");
+  }
+  const int64_t in = l.in_features(), out = l.out_features();
   if (precision == Precision::kBfloat16 && in >= kMinBf16Depth && in <= detail::kMaxBf16RowsDepth) {
     if (!precision_supported(precision)) {
       throw Error("linear", precision_unsupported_reason(precision));
     }
     l.bf16 = std::make_shared<const detail::Bf16Matrix>(
-        detail::pack_bf16_transposed(l.weight.data(), l.out_features(), in));
-    l.weight = Tensor();  // linear() reads the packed copy only
+        detail::pack_bf16_transposed(l.weight.data(), out, in));
+  } else {
+    l.f32 = std::make_shared<const detail::F32Matrix>(
+        detail::pack_f32_transposed(l.weight.data(), out, in));
   }
+  l.weight = Tensor();  // linear() reads the packed copy only
   return l;
+}
+
+Tensor linear_float_weight(const LinearWeights& w) {
+  if (w.bf16 != nullptr) {
+    throw Error("linear", "the float32 weights are gone: this linear keeps only its bf16 copy");
+  }
+  if (w.f32 == nullptr) return w.weight;
+  Tensor weight(Shape{w.out_features(), w.in_features()});
+  detail::unpack_f32_transposed(*w.f32, weight.data());
+  return weight;
 }
 
 LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in, int64_t out) {
@@ -68,29 +73,28 @@ LinearWeights load_linear(const Weights& w, const std::string& name, int64_t in,
 
 LinearWeights slice_linear(const LinearWeights& w, int64_t begin, int64_t end,
                            Precision precision) {
-  require_float(w, "slice_linear");
+  const Tensor whole = linear_float_weight(w);
   if (begin < 0 || end > w.out_features() || begin >= end) {
     throw Error("slice_linear", "rows [" + std::to_string(begin) + ", " + std::to_string(end) +
-                                    ") of " + w.weight.shape().str());
+                                    ") of " + whole.shape().str());
   }
   const int64_t in = w.in_features(), n = end - begin;
   Tensor weight(Shape{n, in}), bias(Shape{n});
-  std::memcpy(weight.data(), w.weight.data() + begin * in, sizeof(float) * n * in);
+  std::memcpy(weight.data(), whole.data() + begin * in, sizeof(float) * n * in);
   std::memcpy(bias.data(), w.bias.data() + begin, sizeof(float) * n);
   return make_linear(std::move(weight), std::move(bias), precision);
 }
 
 LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b, Precision precision) {
-  require_float(a, "stack_linear");
-  require_float(b, "stack_linear");
+  const Tensor wa = linear_float_weight(a), wb = linear_float_weight(b);
   if (a.in_features() != b.in_features()) {
-    throw Error("stack_linear", a.weight.shape().str() + " and " + b.weight.shape().str() +
-                                    " read different inputs");
+    throw Error("stack_linear",
+                wa.shape().str() + " and " + wb.shape().str() + " read different inputs");
   }
   const int64_t in = a.in_features(), na = a.out_features(), nb = b.out_features();
   Tensor weight(Shape{na + nb, in}), bias(Shape{na + nb});
-  std::memcpy(weight.data(), a.weight.data(), sizeof(float) * na * in);
-  std::memcpy(weight.data() + na * in, b.weight.data(), sizeof(float) * nb * in);
+  std::memcpy(weight.data(), wa.data(), sizeof(float) * na * in);
+  std::memcpy(weight.data() + na * in, wb.data(), sizeof(float) * nb * in);
   std::memcpy(bias.data(), a.bias.data(), sizeof(float) * na);
   std::memcpy(bias.data() + na, b.bias.data(), sizeof(float) * nb);
   return make_linear(std::move(weight), std::move(bias), precision);
@@ -98,11 +102,12 @@ LinearWeights stack_linear(const LinearWeights& a, const LinearWeights& b, Preci
 
 void linear_ref(ConstTensorView x, const LinearWeights& w, Act act, TensorView y) {
   check(x, w, y, "linear_ref");
+  const Tensor weight = linear_float_weight(w);
   const int64_t tokens = x.dim(0), in = w.in_features(), out = w.out_features();
   for (int64_t t = 0; t < tokens; ++t) {
     for (int64_t o = 0; o < out; ++o) {
       float acc = 0.0f;
-      for (int64_t i = 0; i < in; ++i) acc += x[t * in + i] * w.weight[o * in + i];
+      for (int64_t i = 0; i < in; ++i) acc += x[t * in + i] * weight[o * in + i];
       y[t * out + o] = activate(act, acc + w.bias[o]);
     }
   }
@@ -127,26 +132,13 @@ void linear(ConstTensorView x, const LinearWeights& w, Act act, TensorView y, Th
         grain);
     return;
   }
-  const int64_t tile = std::max<int64_t>(1, kMaxPackedFloats / in);  // rows of x and of W
+  if (w.f32 == nullptr) throw Error("linear", "unpacked weights: make them with make_linear");
   pool.parallel_for(
       tokens,
       [&](int64_t begin, int64_t end) {
-        const int64_t n = end - begin;
-        for (int64_t r = 0; r < n; r += tile) {
-          const int64_t rows = std::min(tile, n - r);
-          ConstRowMap X(x.data() + (begin + r) * in, rows, in);
-          for (int64_t o = 0; o < out; o += tile) {
-            const int64_t cols = std::min(tile, out - o);
-            ConstRowMap W(w.weight.data() + o * in, cols, in);
-            RowMap Y(y.data() + (begin + r) * out + o, rows, cols, Eigen::OuterStride<>(out));
-            // Start from the bias and accumulate: Eigen would otherwise zero Y before a GEMM
-            // anyway.
-            for (int64_t t = 0; t < rows; ++t)
-              std::memcpy(&Y(t, 0), bias + o, sizeof(float) * cols);
-            Y.noalias() += X * W.transpose();
-          }
-        }
-        activate_inplace(act, y.data() + begin * out, n * out);
+        float* yb = y.data() + begin * out;
+        detail::gemm_f32_rows(*w.f32, x.data() + begin * in, end - begin, bias, yb, out);
+        activate_inplace(act, yb, (end - begin) * out);
       },
       grain);
 }
