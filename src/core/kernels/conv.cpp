@@ -81,9 +81,23 @@ int64_t f32_tile(int64_t k) {
   return std::max<int64_t>(1, detail::kGemmTileFloats / k / detail::kGemmCols) * detail::kGemmCols;
 }
 
-// Y rows [0, m) × columns [c0, c0 + n) of one GEMM call: its epilogue while they are in cache.
+// The part of the epilogue the float32 GEMM does in its registers (ReLU or none, then LAB), and
+// whether anything is left for finish_tile (the other activations, then LAB).
+bool in_registers(const Epilogue& epi) { return epi.act == Act::kNone || epi.act == Act::kReLU; }
+detail::GemmOutput gemm_output(const Epilogue& epi) {
+  detail::GemmOutput out;
+  if (in_registers(epi)) {
+    if (epi.act == Act::kReLU) out.floor = 0.0f;
+    out.scale = epi.post_scale;
+    out.shift = epi.post_bias;
+  }
+  return out;
+}
+
+// Y rows [0, m) × columns [c0, c0 + n) of one GEMM call: the rest of its epilogue while they are
+// in cache.
 void finish_tile(const Epilogue& epi, int64_t m, float* y, int64_t y_stride, int64_t n) {
-  if (epi.act == Act::kNone && epi.post_scale == 1.0f && epi.post_bias == 0.0f) return;
+  if (in_registers(epi)) return;
   for (int64_t o = 0; o < m; ++o) finish_row(epi, y + o * y_stride, n);
 }
 
@@ -328,6 +342,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       }
       const detail::F32Matrix& w = (*f32_)[0];
       const int64_t tile = f32_tile(g.cin);
+      const detail::GemmOutput out = gemm_output(epi_);
       pool.parallel_for_chunks(
           hw,
           [&](int chunk, int64_t begin, int64_t end) {
@@ -335,7 +350,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
                 pool.scratch(chunk, detail::packed_x_floats(g.cin, std::min(tile, end - begin)));
             for (int64_t t0 = begin; t0 < end; t0 += tile) {
               const int64_t cols = std::min(tile, end - t0);
-              detail::gemm_f32(w, x.data() + t0, hw, cols, bias, xp, y.data() + t0, hw);
+              detail::gemm_f32(w, x.data() + t0, hw, cols, bias, xp, y.data() + t0, hw, out);
               finish_tile(epi_, g.cout, y.data() + t0, hw, cols);
             }
           },
@@ -371,6 +386,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
         return;
       }
       const int64_t tile = f32_tile(k);
+      const detail::GemmOutput out = gemm_output(epi_);
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
         const detail::F32Matrix& w = (*f32_)[grp];
         const float* xg = x.data() + grp * cin_g * g.h * g.w;
@@ -387,7 +403,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
                 im2col_tile(xg, cin_g, g, p_, t0, t1, row, [&](int64_t i, const float* r) {
                   detail::pack_x_row(r, i, k, cols, xp);
                 });
-                detail::gemm_f32_packed(w, xp, cols, bias + grp * cout_g, yg + t0, hw);
+                detail::gemm_f32_packed(w, xp, cols, bias + grp * cout_g, yg + t0, hw, out);
                 finish_tile(epi_, cout_g, yg + t0, hw, cols);
               }
             },

@@ -30,12 +30,13 @@ struct TokenRows {
 
 // Rows [0, rows) × columns [0, cols) of one block (rows ≤ kGemmRows, cols ≤ kGemmCols):
 // acc = bias + Σ_i a(r, i) · xb[i][c], summed in the order of i (each lane as the reference loops
-// sum). The bias is per row in the conv form and per column (output feature) in the token form.
-template <typename A, bool kBiasPerColumn>
+// sum). The conv form's bias is per row and its GemmOutput applies before the store; the token
+// form's bias is per column (output feature) and Linear applies its activation afterwards.
+template <typename A, bool kTokenForm>
 inline void micro_kernel(const A& a, const float* xb, int64_t k, const float* bias, int64_t rows,
-                         int64_t cols, float* y, int64_t y_stride) {
+                         int64_t cols, float* y, int64_t y_stride, const GemmOutput& out) {
   V8 acc[kGemmRows][kVectors];
-  if (kBiasPerColumn) {
+  if (kTokenForm) {
     float b[kGemmCols] = {};
     std::memcpy(b, bias, sizeof(float) * cols);
     for (int r = 0; r < kGemmRows; ++r) {
@@ -53,6 +54,15 @@ inline void micro_kernel(const A& a, const float* xb, int64_t k, const float* bi
     for (int r = 0; r < kGemmRows; ++r) {
       const float av = a.at(r, i);
       for (int v = 0; v < kVectors; ++v) acc[r][v] += av * xv[v];
+    }
+  }
+  if constexpr (!kTokenForm) {
+    const V8 floor = V8{} + out.floor;
+    for (int r = 0; r < kGemmRows; ++r) {
+      for (int v = 0; v < kVectors; ++v) {
+        const V8 s = acc[r][v];
+        acc[r][v] = out.scale * (s < floor ? floor : s) + out.shift;  // NaN stays NaN
+      }
     }
   }
   if (cols == kGemmCols) {
@@ -97,7 +107,7 @@ void pack_x_row(const float* row, int64_t i, int64_t k, int64_t n, float* xp) {
 }
 
 void gemm_f32_packed(const F32Matrix& w, const float* xp, int64_t n, const float* bias, float* y,
-                     int64_t y_stride) {
+                     int64_t y_stride, const GemmOutput& out) {
   const int64_t k = w.depth;
   // Row blocks outside, panels inside: a row block's weights (k · 16 bytes) stay in L1 while
   // they meet every panel of the packed X (k · n floats, in L2 for the callers' tiles).
@@ -106,17 +116,17 @@ void gemm_f32_packed(const F32Matrix& w, const float* xp, int64_t n, const float
     const int64_t rows = std::min(kGemmRows, w.rows - r0);
     for (int64_t j0 = 0; j0 < n; j0 += kGemmCols) {
       micro_kernel<PackedRows, false>(PackedRows{wb}, xp + j0 * k, k, bias + r0, rows,
-                                      std::min(kGemmCols, n - j0), y + r0 * y_stride + j0,
-                                      y_stride);
+                                      std::min(kGemmCols, n - j0), y + r0 * y_stride + j0, y_stride,
+                                      out);
     }
   }
 }
 
 void gemm_f32(const F32Matrix& w, const float* x, int64_t x_stride, int64_t n, const float* bias,
-              float* xp, float* y, int64_t y_stride) {
+              float* xp, float* y, int64_t y_stride, const GemmOutput& out) {
   // Row by row, so that X is read in order.
   for (int64_t i = 0; i < w.depth; ++i) pack_x_row(x + i * x_stride, i, w.depth, n, xp);
-  gemm_f32_packed(w, xp, n, bias, y, y_stride);
+  gemm_f32_packed(w, xp, n, bias, y, y_stride, out);
 }
 
 F32Matrix pack_f32_transposed(const float* w, int64_t n, int64_t k) {
@@ -152,7 +162,7 @@ void gemm_f32_rows(const F32Matrix& wt, const float* x, int64_t tokens, const fl
       TokenRows a;
       for (int r = 0; r < kGemmRows; ++r) a.row[r] = x + (t0 + std::min<int64_t>(r, rows - 1)) * k;
       micro_kernel<TokenRows, true>(a, panel, k, bias + j0, rows, cols, y + t0 * y_stride + j0,
-                                    y_stride);
+                                    y_stride, GemmOutput{});
     }
   }
 }

@@ -13,6 +13,7 @@
 //   X: packed per call into scratch as [panel of kGemmCols columns][i][column], zero past n.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -30,6 +31,14 @@ struct F32Matrix {
 // W [m, k] row-major (row stride k).
 F32Matrix pack_f32_weights(const float* w, int64_t m, int64_t k);
 
+// What the conv form does to each sum before storing it: y = scale·max(sum, floor) + shift, i.e.
+// ReLU (floor 0) or none (floor −∞) followed by HGNetv2's LAB, in the registers: the backbone's
+// convs need no second pass over their output. Other activations run after the GEMM.
+struct GemmOutput {
+  float floor = -INFINITY;
+  float scale = 1.0f, shift = 0.0f;
+};
+
 // Floats of a packed X of depth k and n columns.
 int64_t packed_x_floats(int64_t k, int64_t n);
 
@@ -40,7 +49,7 @@ void pack_x_row(const float* row, int64_t i, int64_t k, int64_t n, float* xp);
 // Y[0..m, 0..n) = W · X + bias from X's packed panels (all k rows packed), Y row-major with row
 // stride y_stride. Keep k · n to an L2 (kGemmTileFloats) per call.
 void gemm_f32_packed(const F32Matrix& w, const float* xp, int64_t n, const float* bias, float* y,
-                     int64_t y_stride);
+                     int64_t y_stride, const GemmOutput& out = {});
 
 // The packed X per call that stays in a 512 KiB L2 next to the row block's weights and Y's tile.
 constexpr int64_t kGemmTileFloats = 65536;
@@ -48,7 +57,7 @@ constexpr int64_t kGemmTileFloats = 65536;
 // Y = W · X[0..k, 0..n) + bias with X row-major (row stride x_stride): packs X into xp
 // (packed_x_floats(k, n) floats), then gemm_f32_packed.
 void gemm_f32(const F32Matrix& w, const float* x, int64_t x_stride, int64_t n, const float* bias,
-              float* xp, float* y, int64_t y_stride);
+              float* xp, float* y, int64_t y_stride, const GemmOutput& out = {});
 
 // The token-major form for Linear (y[t, :] = W · x[t, :] + b) swaps the roles: W [n, k] (a
 // Linear's [out, in]) is the packed column side, [panel of kGemmCols outputs][i][output], zero
