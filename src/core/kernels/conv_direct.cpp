@@ -1,6 +1,7 @@
 #include "conv_direct.h"
 
 #include <algorithm>
+#include <cmath>
 
 #include "vec8.h"
 
@@ -183,12 +184,30 @@ void block_rows_n(int nb, int rows, const float* x, const float* wk, const Dims&
 }
 
 // The bias is added after the taps, as the reference and the previous loop did: starting the sum
-// from it rounds differently, enough to move a box of the detector parity test by 6e-3 px.
-void finish_row(const Epilogue& epi, float bias, float* y, int64_t n) {
-  for (int64_t k = 0; k < n; ++k) y[k] += bias;
-  activate_inplace(epi.act, y, n);
-  if (epi.post_scale != 1.0f || epi.post_bias != 0.0f) {
-    for (int64_t k = 0; k < n; ++k) y[k] = epi.post_scale * y[k] + epi.post_bias;
+// from it rounds differently, enough to move a box of the detector parity test by 6e-3 px. ReLU or
+// no activation, LAB and the residual in the same pass over the row (it is in L1); the other
+// activations in a pass of their own. (Doing this in the kernel's registers before the store made
+// the UNet's convs 20% slower: the kernels stopped being inlined.)
+void finish_row(const Epilogue& epi, float bias, float* y, const float* residual, int64_t n) {
+  if (epi.act != Act::kNone && epi.act != Act::kReLU) {
+    for (int64_t k = 0; k < n; ++k) y[k] += bias;
+    activate_inplace(epi.act, y, n);
+    bias = 0.0f;
+  }
+  const float floor = epi.act == Act::kReLU ? 0.0f : -INFINITY;
+  const float scale = epi.post_scale, shift = epi.post_bias;
+  const V8 f = V8{} + floor;
+  int64_t k = 0;
+  for (; k + 8 <= n; k += 8) {
+    V8 v = load8(y + k) + bias;
+    v = scale * (v < f ? f : v) + shift;  // NaN stays NaN
+    if (residual != nullptr) v += load8(residual + k);
+    store8(y + k, v);
+  }
+  for (; k < n; ++k) {
+    float v = y[k] + bias;
+    v = scale * (v < floor ? floor : v) + shift;
+    y[k] = residual != nullptr ? v + residual[k] : v;
   }
 }
 
@@ -263,11 +282,7 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
           for (int q = 0; q < rows; ++q) {
             for (int o = 0; o < nb; ++o) {
               float* row = out_rows[q][o];
-              finish_row(epi, bb[o], row, g.wo);
-              if (residual != nullptr) {
-                const float* r = residual + (row - y.data());
-                for (int64_t k = 0; k < g.wo; ++k) row[k] += r[k];
-              }
+              finish_row(epi, bb[o], row, residual ? residual + (row - y.data()) : nullptr, g.wo);
             }
           }
         }
