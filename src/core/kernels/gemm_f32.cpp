@@ -10,72 +10,80 @@ namespace detail {
 namespace {
 
 constexpr int kVectors = kGemmCols / 8;
-static_assert(kGemmCols % 8 == 0, "panels are whole vectors");
-// The register block: kGemmRows · kVectors accumulators, kVectors loads of X and one broadcast
-// of W take the 16 AVX registers exactly.
-static_assert(kGemmRows * kVectors + kVectors + 1 <= 16, "the block must fit the registers");
+static_assert(kGemmCols % 8 == 0 && kTokenCols % 8 == 0, "panels are whole vectors");
+// The register blocks: rows · vectors accumulators, the vector loads of X and one broadcast take
+// the 16 AVX registers (4 × 3 + 3 + 1 and 6 × 2 + 2 + 1).
+static_assert(kGemmRows * kVectors + kVectors + 1 <= 16, "the conv block must fit the registers");
+static_assert(kTokenRows * (kTokenCols / 8) + kTokenCols / 8 + 1 <= 16,
+              "the token block must fit the registers");
 
 int64_t round_up(int64_t v, int64_t to) { return (v + to - 1) / to * to; }
 
 // The broadcast side of a block, value of row r at step i: the packed weights ([i][r], the conv
-// form) or kGemmRows token rows of a Linear's input (row-major, the token-major form).
+// form) or kTokenRows token rows of a Linear's input (row-major, the token-major form).
 struct PackedRows {
   const float* p;
   float at(int r, int64_t i) const { return p[i * kGemmRows + r]; }
 };
 struct TokenRows {
-  const float* row[kGemmRows];  // rows past the block's count repeat its last row (not stored)
+  const float* row[kTokenRows];  // rows past the block's count repeat its last row (not stored)
   float at(int r, int64_t i) const { return row[r][i]; }
 };
 
-// Rows [0, rows) × columns [0, cols) of one block (rows ≤ kGemmRows, cols ≤ kGemmCols):
-// acc = bias + Σ_i a(r, i) · xb[i][c], summed in the order of i (each lane as the reference loops
-// sum). The conv form's bias is per row and its GemmOutput applies before the store; the token
-// form's bias is per column (output feature) and Linear applies its activation afterwards.
-template <typename A, bool kTokenForm>
+// Rows [0, rows) × columns [0, cols) of one R × C block (rows ≤ R, cols ≤ C): acc = bias +
+// Σ_i a(r, i) · xb[i][c], summed in the order of i (each lane as the reference loops sum). The
+// conv form's bias is per row and its GemmOutput applies before the store; the token form's bias
+// is per column (output feature) and Linear applies its activation afterwards.
+template <int R, int C, typename A, bool kTokenForm>
 inline void micro_kernel(const A& a, const float* xb, int64_t k, const float* bias, int64_t rows,
                          int64_t cols, float* y, int64_t y_stride, const GemmOutput& out) {
-  V8 acc[kGemmRows][kVectors];
+  constexpr int V = C / 8;
+  V8 acc[R][V];
   if (kTokenForm) {
-    float b[kGemmCols] = {};
+    float b[C] = {};
     std::memcpy(b, bias, sizeof(float) * cols);
-    for (int r = 0; r < kGemmRows; ++r) {
-      for (int v = 0; v < kVectors; ++v) acc[r][v] = load8(b + 8 * v);
+    for (int r = 0; r < R; ++r) {
+      for (int v = 0; v < V; ++v) acc[r][v] = load8(b + 8 * v);
     }
   } else {
-    for (int r = 0; r < kGemmRows; ++r) {
+    for (int r = 0; r < R; ++r) {
       const float b = r < rows ? bias[r] : 0.0f;
-      for (int v = 0; v < kVectors; ++v) acc[r][v] = V8{} + b;
+      for (int v = 0; v < V; ++v) acc[r][v] = V8{} + b;
     }
   }
-  for (int64_t i = 0; i < k; ++i, xb += kGemmCols) {
-    V8 xv[kVectors];
-    for (int v = 0; v < kVectors; ++v) xv[v] = load8(xb + 8 * v);
-    for (int r = 0; r < kGemmRows; ++r) {
+  for (int64_t i = 0; i < k; ++i, xb += C) {
+    V8 xv[V];
+    for (int v = 0; v < V; ++v) xv[v] = load8(xb + 8 * v);
+    for (int r = 0; r < R; ++r) {
       const float av = a.at(r, i);
-      for (int v = 0; v < kVectors; ++v) acc[r][v] += av * xv[v];
+      for (int v = 0; v < V; ++v) acc[r][v] += av * xv[v];
     }
   }
   if constexpr (!kTokenForm) {
     const V8 floor = V8{} + out.floor;
-    for (int r = 0; r < kGemmRows; ++r) {
-      for (int v = 0; v < kVectors; ++v) {
+    for (int r = 0; r < R; ++r) {
+      for (int v = 0; v < V; ++v) {
         const V8 s = acc[r][v];
         acc[r][v] = out.scale * (s < floor ? floor : s) + out.shift;  // NaN stays NaN
       }
     }
   }
-  if (cols == kGemmCols) {
+  if (cols == C) {
     for (int64_t r = 0; r < rows; ++r) {
-      for (int v = 0; v < kVectors; ++v) store8(y + r * y_stride + 8 * v, acc[r][v]);
+      for (int v = 0; v < V; ++v) store8(y + r * y_stride + 8 * v, acc[r][v]);
     }
     return;
   }
   for (int64_t r = 0; r < rows; ++r) {
-    float tail[kGemmCols];
-    for (int v = 0; v < kVectors; ++v) store8(tail + 8 * v, acc[r][v]);
+    float tail[C];
+    for (int v = 0; v < V; ++v) store8(tail + 8 * v, acc[r][v]);
     std::memcpy(y + r * y_stride, tail, sizeof(float) * cols);
   }
+}
+
+// Element (o, i) of a token-form matrix in its packed panels.
+inline int64_t token_index(int64_t o, int64_t i, int64_t k) {
+  return (o / kTokenCols * k + i) * kTokenCols + o % kTokenCols;
 }
 
 }  // namespace
@@ -115,9 +123,9 @@ void gemm_f32_packed(const F32Matrix& w, const float* xp, int64_t n, const float
     const float* wb = w.packed.data() + r0 * k;
     const int64_t rows = std::min(kGemmRows, w.rows - r0);
     for (int64_t j0 = 0; j0 < n; j0 += kGemmCols) {
-      micro_kernel<PackedRows, false>(PackedRows{wb}, xp + j0 * k, k, bias + r0, rows,
-                                      std::min(kGemmCols, n - j0), y + r0 * y_stride + j0, y_stride,
-                                      out);
+      micro_kernel<kGemmRows, kGemmCols, PackedRows, false>(
+          PackedRows{wb}, xp + j0 * k, k, bias + r0, rows, std::min(kGemmCols, n - j0),
+          y + r0 * y_stride + j0, y_stride, out);
     }
   }
 }
@@ -133,10 +141,9 @@ F32Matrix pack_f32_transposed(const float* w, int64_t n, int64_t k) {
   F32Matrix out;
   out.rows = n;
   out.depth = k;
-  out.packed.assign(static_cast<size_t>(round_up(n, kGemmCols) * k), 0.0f);
+  out.packed.assign(static_cast<size_t>(round_up(n, kTokenCols) * k), 0.0f);
   for (int64_t o = 0; o < n; ++o) {
-    for (int64_t i = 0; i < k; ++i)
-      out.packed[(o / kGemmCols * k + i) * kGemmCols + o % kGemmCols] = w[o * k + i];
+    for (int64_t i = 0; i < k; ++i) out.packed[token_index(o, i, k)] = w[o * k + i];
   }
   return out;
 }
@@ -144,25 +151,24 @@ F32Matrix pack_f32_transposed(const float* w, int64_t n, int64_t k) {
 void unpack_f32_transposed(const F32Matrix& wt, float* w) {
   const int64_t n = wt.rows, k = wt.depth;
   for (int64_t o = 0; o < n; ++o) {
-    for (int64_t i = 0; i < k; ++i)
-      w[o * k + i] = wt.packed[(o / kGemmCols * k + i) * kGemmCols + o % kGemmCols];
+    for (int64_t i = 0; i < k; ++i) w[o * k + i] = wt.packed[token_index(o, i, k)];
   }
 }
 
 void gemm_f32_rows(const F32Matrix& wt, const float* x, int64_t tokens, const float* bias, float* y,
                    int64_t y_stride) {
   const int64_t k = wt.depth, n = wt.rows;
-  // Panels outside, token blocks inside: a panel (k · 96 bytes) stays in L1 while the block's
+  // Panels outside, token blocks inside: a panel (k · 64 bytes) stays in L1 while the block's
   // rows stream past it.
-  for (int64_t j0 = 0; j0 < n; j0 += kGemmCols) {
+  for (int64_t j0 = 0; j0 < n; j0 += kTokenCols) {
     const float* panel = wt.packed.data() + j0 * k;
-    const int64_t cols = std::min(kGemmCols, n - j0);
-    for (int64_t t0 = 0; t0 < tokens; t0 += kGemmRows) {
-      const int64_t rows = std::min(kGemmRows, tokens - t0);
+    const int64_t cols = std::min(kTokenCols, n - j0);
+    for (int64_t t0 = 0; t0 < tokens; t0 += kTokenRows) {
+      const int64_t rows = std::min(kTokenRows, tokens - t0);
       TokenRows a;
-      for (int r = 0; r < kGemmRows; ++r) a.row[r] = x + (t0 + std::min<int64_t>(r, rows - 1)) * k;
-      micro_kernel<TokenRows, true>(a, panel, k, bias + j0, rows, cols, y + t0 * y_stride + j0,
-                                    y_stride, GemmOutput{});
+      for (int r = 0; r < kTokenRows; ++r) a.row[r] = x + (t0 + std::min<int64_t>(r, rows - 1)) * k;
+      micro_kernel<kTokenRows, kTokenCols, TokenRows, true>(
+          a, panel, k, bias + j0, rows, cols, y + t0 * y_stride + j0, y_stride, GemmOutput{});
     }
   }
 }

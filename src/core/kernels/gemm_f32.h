@@ -22,6 +22,11 @@ namespace detail {
 
 constexpr int64_t kGemmRows = 4;   // rows of W (output channels) per micro-kernel
 constexpr int64_t kGemmCols = 24;  // columns of X (pixels) per micro-kernel: three vectors of 8
+// The token form's block: 6 token rows × 16 output features, which divide the model's token
+// counts per thread (150) and widths (128, 256, 288, 512) where 24 would leave a third of a panel
+// empty at 128.
+constexpr int64_t kTokenRows = 6;
+constexpr int64_t kTokenCols = 16;
 
 struct F32Matrix {
   int64_t rows = 0, depth = 0;  // m and k
@@ -60,8 +65,8 @@ void gemm_f32(const F32Matrix& w, const float* x, int64_t x_stride, int64_t n, c
               float* xp, float* y, int64_t y_stride, const GemmOutput& out = {});
 
 // The token-major form for Linear (y[t, :] = W · x[t, :] + b) swaps the roles: W [n, k] (a
-// Linear's [out, in]) is the packed column side, [panel of kGemmCols outputs][i][output], zero
-// past n (rows = n, depth = k), and kGemmRows token rows at a time are broadcast as they lie.
+// Linear's [out, in]) is the packed column side, [panel of kTokenCols outputs][i][output], zero
+// past n (rows = n, depth = k), and kTokenRows token rows at a time are broadcast as they lie.
 F32Matrix pack_f32_transposed(const float* w, int64_t n, int64_t k);
 // W [n, k] back from its packed form (at load: slicing and stacking linears, the reference loop).
 void unpack_f32_transposed(const F32Matrix& wt, float* w);
