@@ -81,23 +81,27 @@ inline void micro_kernel(const A& a, const float* xb, int64_t k, const float* bi
   }
 }
 
-// Element (o, i) of a token-form matrix in its packed panels.
-inline int64_t token_index(int64_t o, int64_t i, int64_t k) {
-  return (o / kTokenCols * k + i) * kTokenCols + o % kTokenCols;
+// W [m, k] in blocks of `block` rows, [block][i][r % block], zero rows past m: the conv form's
+// broadcast side (blocks of kGemmRows) and the token form's column panels (kTokenCols) alike.
+inline int64_t blocked_index(int64_t r, int64_t i, int64_t k, int64_t block) {
+  return (r / block * k + i) * block + r % block;
+}
+
+F32Matrix pack_blocks(const float* w, int64_t m, int64_t k, int64_t block) {
+  F32Matrix out;
+  out.rows = m;
+  out.depth = k;
+  out.packed.assign(static_cast<size_t>(round_up(m, block) * k), 0.0f);
+  for (int64_t r = 0; r < m; ++r) {
+    for (int64_t i = 0; i < k; ++i) out.packed[blocked_index(r, i, k, block)] = w[r * k + i];
+  }
+  return out;
 }
 
 }  // namespace
 
 F32Matrix pack_f32_weights(const float* w, int64_t m, int64_t k) {
-  F32Matrix out;
-  out.rows = m;
-  out.depth = k;
-  out.packed.assign(static_cast<size_t>(round_up(m, kGemmRows) * k), 0.0f);
-  for (int64_t r = 0; r < m; ++r) {
-    float* block = out.packed.data() + (r / kGemmRows) * k * kGemmRows + r % kGemmRows;
-    for (int64_t i = 0; i < k; ++i) block[i * kGemmRows] = w[r * k + i];
-  }
-  return out;
+  return pack_blocks(w, m, k, kGemmRows);
 }
 
 int64_t packed_x_floats(int64_t k, int64_t n) { return round_up(n, kGemmCols) * k; }
@@ -138,20 +142,13 @@ void gemm_f32(const F32Matrix& w, const float* x, int64_t x_stride, int64_t n, c
 }
 
 F32Matrix pack_f32_transposed(const float* w, int64_t n, int64_t k) {
-  F32Matrix out;
-  out.rows = n;
-  out.depth = k;
-  out.packed.assign(static_cast<size_t>(round_up(n, kTokenCols) * k), 0.0f);
-  for (int64_t o = 0; o < n; ++o) {
-    for (int64_t i = 0; i < k; ++i) out.packed[token_index(o, i, k)] = w[o * k + i];
-  }
-  return out;
+  return pack_blocks(w, n, k, kTokenCols);
 }
 
 void unpack_f32_transposed(const F32Matrix& wt, float* w) {
   const int64_t n = wt.rows, k = wt.depth;
   for (int64_t o = 0; o < n; ++o) {
-    for (int64_t i = 0; i < k; ++i) w[o * k + i] = wt.packed[token_index(o, i, k)];
+    for (int64_t i = 0; i < k; ++i) w[o * k + i] = wt.packed[blocked_index(o, i, k, kTokenCols)];
   }
 }
 

@@ -2,10 +2,12 @@
 // bias[m], X and Y row-major with row strides. Internal to jfd3_core; test_conv compares the convs
 // that take it (row and column remainders of the register block, several tiles) with conv2d_ref.
 //
-// Why not Eigen's: Eigen repacks W on every call, zero-fills Y before the product and reads X
-// through its own tiling; here W is packed once (at prepare()), the accumulators start from the
-// bias, and X is packed per call into column panels read strictly in order (X's rows lie a whole
-// map apart, often a multiple of 4 KiB, so reading K of them side by side thrashes one L1 set).
+// Why not Eigen's (which these replaced, 8-12 % faster on the model's shapes): Eigen repacks W on
+// every call and zero-fills Y before the product; here W is packed once (Conv2d::prepare,
+// make_linear), the accumulators start from the bias, ReLU and LAB are applied before the store,
+// and X is packed per call into column panels read strictly in order (X's rows lie a whole map
+// apart, often a multiple of 4 KiB, so reading K of them side by side thrashes one L1 set; an
+// unpacked kernel tried in session 7 was slower than Eigen for that reason).
 //
 // Layouts:
 //   W: blocks of kGemmRows rows, [block][i][r] = W[block·kGemmRows + r, i], zero rows past m: the
@@ -30,7 +32,7 @@ constexpr int64_t kTokenCols = 16;
 
 struct F32Matrix {
   int64_t rows = 0, depth = 0;  // m and k
-  std::vector<float> packed;    // (m rounded up to kGemmRows) · k floats
+  std::vector<float> packed;    // (m rounded up to the block: kGemmRows or kTokenCols) · k floats
 };
 
 // W [m, k] row-major (row stride k).
