@@ -5,6 +5,7 @@
 #include <cstring>
 
 #include "jfd3/error.h"
+#include "vec8.h"
 
 namespace jfd3 {
 namespace {
@@ -54,12 +55,29 @@ inline void softmax(const float* logits, int n, float* a) {
   for (int j = 0; j < n; ++j) a[j] *= inv;
 }
 
-// Adds weight · M[row, col0 : col0 + hd] to acc.
-inline void axpy(const float* m, float weight, int64_t hd, float* acc) {
-  for (int64_t c = 0; c < hd; ++c) acc[c] += weight * m[c];
-}
+// The head's features as NV vectors of 8 (hd = 8·NV), the accumulators in registers; NV = 0:
+// any hd up to kMaxHeadDim, in a plain array.
+template <int NV>
+struct HeadAcc {
+  detail::V8 v[NV] = {};
+  void axpy(const float* m, float weight, int64_t) {
+    for (int n = 0; n < NV; ++n) v[n] += weight * detail::load8(m + 8 * n);
+  }
+  void store(float* out, int64_t) const {
+    for (int n = 0; n < NV; ++n) detail::store8(out + 8 * n, v[n]);
+  }
+};
+template <>
+struct HeadAcc<0> {
+  float v[kMaxHeadDim] = {};
+  void axpy(const float* m, float weight, int64_t hd) {
+    for (int64_t c = 0; c < hd; ++c) v[c] += weight * m[c];
+  }
+  void store(float* out, int64_t hd) const { std::memcpy(out, v, sizeof(float) * hd); }
+};
 
 // One query: all heads, all points.
+template <int NV>
 void sample_query(const float* memory, int64_t d, const float* r, const float* s,
                   const DeformAttnParams& p, float* out) {
   const int total = p.total_points();
@@ -69,7 +87,7 @@ void sample_query(const float* memory, int64_t d, const float* r, const float* s
   float alpha[DeformAttnParams::kMaxPoints];
   for (int h = 0; h < p.heads; ++h) {
     softmax(logits + h * total, total, alpha);
-    float acc[kMaxHeadDim] = {0.0f};
+    HeadAcc<NV> acc;
     int point = 0;
     for (int l = 0; l < p.num_levels; ++l) {
       const DeformAttnParams::Level& lv = p.levels[l];
@@ -93,13 +111,13 @@ void sample_query(const float* memory, int64_t d, const float* r, const float* s
         const float a = alpha[point];
         const bool in_x0 = x0 >= 0 && x0 < lv.w, in_x1 = x0 + 1 >= 0 && x0 + 1 < lv.w;
         const bool in_y0 = y0 >= 0 && y0 < lv.h, in_y1 = y0 + 1 >= 0 && y0 + 1 < lv.h;
-        if (in_y0 && in_x0) axpy(level + (y0 * lv.w + x0) * d, a * w_nw, hd, acc);
-        if (in_y0 && in_x1) axpy(level + (y0 * lv.w + x0 + 1) * d, a * w_ne, hd, acc);
-        if (in_y1 && in_x0) axpy(level + ((y0 + 1) * lv.w + x0) * d, a * w_sw, hd, acc);
-        if (in_y1 && in_x1) axpy(level + ((y0 + 1) * lv.w + x0 + 1) * d, a * w_se, hd, acc);
+        if (in_y0 && in_x0) acc.axpy(level + (y0 * lv.w + x0) * d, a * w_nw, hd);
+        if (in_y0 && in_x1) acc.axpy(level + (y0 * lv.w + x0 + 1) * d, a * w_ne, hd);
+        if (in_y1 && in_x0) acc.axpy(level + ((y0 + 1) * lv.w + x0) * d, a * w_sw, hd);
+        if (in_y1 && in_x1) acc.axpy(level + ((y0 + 1) * lv.w + x0 + 1) * d, a * w_se, hd);
       }
     }
-    std::memcpy(out + h * hd, acc, sizeof(float) * hd);
+    acc.store(out + h * hd, hd);
   }
 }
 
@@ -154,12 +172,14 @@ void deform_attn_ref(ConstTensorView memory, ConstTensorView ref, ConstTensorVie
 void deform_attn(ConstTensorView memory, ConstTensorView ref, ConstTensorView sampling,
                  const DeformAttnParams& p, TensorView out, ThreadPool& pool) {
   check(memory, ref, sampling, p, out, "deform_attn");
-  const int64_t d = memory.dim(1);
+  const int64_t d = memory.dim(1), hd = d / p.heads;
+  // D-FINE-N's heads are 16 wide (128 / 8): two vectors in registers.
+  auto* query = hd == 16 ? &sample_query<2> : hd == 8 ? &sample_query<1> : &sample_query<0>;
   pool.parallel_for(
       ref.dim(0),
       [&](int64_t begin, int64_t end) {
         for (int64_t q = begin; q < end; ++q) {
-          sample_query(memory.data(), d, ref.row(q), sampling.row(q), p, out.row(q));
+          query(memory.data(), d, ref.row(q), sampling.row(q), p, out.row(q));
         }
       },
       8);
