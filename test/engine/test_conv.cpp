@@ -43,7 +43,7 @@ ConvWeights random_weights(const Case& c, std::mt19937& rng) {
 
 TEST(Conv2d, MatchesReferenceOverSweptShapes) {
   const Case cases[] = {
-      {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},    // stem1-like: direct, stride 2
+      {3, 16, 3, 2, 1, 1, 17, 23, 1, 1, 1, 1, Act::kReLU},    // stem1: im2col (16 outputs), s2
       {16, 8, 2, 1, 1, 1, 12, 9, 0, 0, 1, 1, Act::kReLU},     // stem2a: pad right/bottom
       {2, 2, 3, 1, 1, 1, 15, 14, 1, 1, 1, 1, Act::kNone},     // UNet tiny: direct
       {8, 4, 3, 2, 1, 1, 16, 20, 1, 1, 1, 1, Act::kReLU},     // direct, stride 2
@@ -77,7 +77,7 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {2, 1, 3, 1, 1, 1, 1, 24, 1, 1, 1, 1, Act::kNone},     // one row: no pair
       // The same kernel at stride 2 (it loads 16 floats per 8 outputs and keeps the even ones):
       // 24-, 16- and 8-pixel vectors, tails, borders, both parities of the width and the padding.
-      {3, 16, 3, 2, 1, 1, 9, 61, 1, 1, 1, 1, Act::kReLU},    // stem1: 31 = 1+24+5+1
+      {3, 12, 3, 2, 1, 1, 9, 61, 1, 1, 1, 1, Act::kReLU},    // stem1-like: 31 = 1+24+5+1
       {16, 16, 3, 2, 1, 16, 8, 64, 1, 1, 1, 1, Act::kNone},  // depthwise downsample
       {4, 6, 2, 2, 1, 1, 6, 50, 0, 0, 0, 0, Act::kNone},     // 2x2 s2, no padding
       {3, 7, 3, 2, 2, 1, 10, 71, 2, 1, 0, 2, Act::kSiLU},    // dilated, asymmetric, 7 = 4+3

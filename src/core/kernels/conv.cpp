@@ -19,6 +19,12 @@ constexpr int64_t kDirectMaxMacsPerPixel = 8 * 8 * 9;
 // A 1×1 conv is a plain GEMM, efficient once both of its sides reach a SIMD width or so: FSGM's
 // 16→16 runs 5× faster as a GEMM than as the direct loop; the UNet's 14→2, 8→4 stay direct.
 constexpr int64_t kGemmMinChannels1x1 = 8;
+// From this many output channels (per group) a k×k conv goes to im2col + GEMM however few its
+// MACs: im2col gathers each input tap once for all of them (at stride 2 with a shuffle), where the
+// direct kernel gathers it again for every block of four. The stem's 3→16 3×3 stride-2 conv took
+// 2.3 ms direct and 1.0 ms as a GEMM, its 8→16 2×2 1.08 and 0.85 ms (2 threads, 512×640); the
+// 8-channel convs (the UNet's, the stem's 16→8) gain little or lose, and stay direct.
+constexpr int64_t kGemmMinOutChannels = 16;
 
 struct Geometry {
   int64_t cin, h, w, cout, kh, kw, ho, wo;
@@ -94,8 +100,8 @@ detail::GemmOutput gemm_output(const Epilogue& epi) {
   return out;
 }
 
-// Y rows [0, m) × columns [c0, c0 + n) of one GEMM call: the rest of its epilogue while they are
-// in cache.
+// Y's rows [0, m) × n columns of one GEMM call (row stride y_stride): the rest of its epilogue
+// while they are in cache.
 void finish_tile(const Epilogue& epi, int64_t m, float* y, int64_t y_stride, int64_t n) {
   if (in_registers(epi)) return;
   for (int64_t o = 0; o < m; ++o) finish_row(epi, y + o * y_stride, n);
@@ -224,8 +230,10 @@ void Conv2d::prepare(const Shape& in) {
   prepared_ = in;
   if (p_.groups == g.cin && p_.groups == g.cout) {
     algo_ = Algo::kDepthwise;
-  } else if (g.kh * g.kw > 1 ? cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel
-                             : std::min(cin_g, g.cout / p_.groups) < kGemmMinChannels1x1) {
+  } else if (g.kh * g.kw > 1
+                 ? cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel &&
+                       g.cout / p_.groups < kGemmMinOutChannels
+                 : std::min(cin_g, g.cout / p_.groups) < kGemmMinChannels1x1) {
     algo_ = Algo::kDirect;
   } else if (g.kh == 1 && g.kw == 1 && p_.stride_h == 1 && p_.stride_w == 1 && p_.groups == 1 &&
              p_.pad_top == 0 && p_.pad_left == 0 && p_.pad_bottom == 0 && p_.pad_right == 0) {

@@ -186,8 +186,8 @@ void block_rows_n(int nb, int rows, const float* x, const float* wk, const Dims&
 // The bias is added after the taps, as the reference and the previous loop did: starting the sum
 // from it rounds differently, enough to move a box of the detector parity test by 6e-3 px. ReLU or
 // no activation, LAB and the residual in the same pass over the row (it is in L1); the other
-// activations in a pass of their own. (Doing this in the kernel's registers before the store made
-// the UNet's convs 20% slower: the kernels stopped being inlined.)
+// activations in a pass of their own. (Doing this in the kernel's registers before each store
+// measured 20 % slower on the UNet's convs, at 1 thread.)
 void finish_row(const Epilogue& epi, float bias, float* y, const float* residual, int64_t n) {
   if (epi.act != Act::kNone && epi.act != Act::kReLU) {
     for (int64_t k = 0; k < n; ++k) y[k] += bias;
