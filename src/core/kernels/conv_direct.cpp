@@ -233,6 +233,58 @@ Tensor pack_direct_weights(const Tensor& weight, int groups) {
   return packed;
 }
 
+namespace {
+
+// Depthwise convs (one input and one output channel per group), one task per channel: the
+// channel's plane is copied with its zero padding into the thread's scratch, so that every output
+// column of the copy is inside and runs as a vector. On the backbone's 20–80-column maps the
+// border vectors' per-row padded copies and the per-row task overhead were most of the time: the
+// 3×3 stride-2 downsampling convs ran at 4–9 GFLOPS, the 5×5 ones at 12–19.
+void depthwise_padded(ConstTensorView x, const Dims& g, int stride, const float* packed,
+                      const float* bias, const Epilogue& epi, TensorView y, ThreadPool& pool,
+                      const float* residual) {
+  const int64_t channels = x.dim(0), hw = g.ho * g.wo, taps = g.kh * g.kw;
+  // The copy: rows [0, hp) hold input rows −pt .. hp − pt − 1, columns [0, wp) input columns
+  // −pl ..; wide enough for the last vector's loads (at stride 2 the odd float after its last tap).
+  Dims gp = g;
+  gp.pt = gp.pl = 0;
+  gp.h = std::max<int64_t>(g.pt + g.h, (g.ho - 1) * stride + (g.kh - 1) * g.d + 1);
+  gp.w = std::max<int64_t>(g.pl + g.w, g.wo * stride + (g.kw - 1) * g.d + 1);
+  const int64_t plane = gp.h * gp.w;
+  const int64_t rows_per_pass = stride == 1 && g.d == 1 ? 2 : 1;  // see vectors()
+  pool.parallel_for_chunks(
+      channels,
+      [&](int chunk, int64_t begin, int64_t end) {
+        float* pad = pool.scratch(chunk, plane);
+        for (int64_t c = begin; c < end; ++c) {
+          std::fill(pad, pad + plane, 0.0f);
+          const float* xc = x.data() + c * g.h * g.w;
+          for (int64_t r = 0; r < g.h; ++r) {
+            std::copy(xc + r * g.w, xc + (r + 1) * g.w, pad + (r + g.pt) * gp.w + g.pl);
+          }
+          const float* wk = packed + c * taps;
+          for (int64_t i = 0; i < g.ho; i += rows_per_pass) {
+            const int rows = static_cast<int>(std::min(rows_per_pass, g.ho - i));
+            float* out_rows[2][kDirectBlock];
+            float* const* out[2] = {out_rows[0], out_rows[1]};
+            for (int q = 0; q < rows; ++q) out_rows[q][0] = y.data() + c * hw + (i + q) * g.wo;
+            if (stride == 2) {
+              block_rows_n<2>(1, rows, pad, wk, gp, i, out);
+            } else {
+              block_rows_n<1>(1, rows, pad, wk, gp, i, out);
+            }
+            for (int q = 0; q < rows; ++q) {
+              float* row = out_rows[q][0];
+              finish_row(epi, bias[c], row, residual ? residual + (row - y.data()) : nullptr, g.wo);
+            }
+          }
+        }
+      },
+      1);
+}
+
+}  // namespace
+
 void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed, const float* bias,
                    const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool,
                    const float* residual) {
@@ -248,6 +300,10 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
   g.pl = p.pad_left;
   g.d = p.dilation;
   const int64_t cout = weight.dim(0), cout_g = cout / p.groups, taps = g.kh * g.kw;
+  if (g.cin_g == 1 && cout_g == 1) {
+    depthwise_padded(x, g, p.stride_h, packed.data(), bias, epi, y, pool, residual);
+    return;
+  }
   const int64_t blocks_per_group = (cout_g + kDirectBlock - 1) / kDirectBlock;
   const int64_t blocks = p.groups * blocks_per_group, hw = g.ho * g.wo;
   // Blocks of one or two output channels run two output rows per pass where the rows share their

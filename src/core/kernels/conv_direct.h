@@ -6,7 +6,8 @@
 // Why: the simple direct loop adds one tap at a time into the output row, i.e. it loads and
 // stores every output value cin·kh·kw times. Here up to four output channels × 24 pixels stay in
 // registers while all taps are summed, so each input vector is loaded once per block of four
-// output channels and each output value is stored once.
+// output channels and each output value is stored once. Depthwise convs run one channel per task
+// over a zero-padded copy of the channel's plane (no border columns left to special-case).
 #pragma once
 
 #include <cstdint>
