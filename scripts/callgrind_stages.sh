@@ -50,6 +50,9 @@ stages = [
     ("encoder", ["jfd3::HybridEncoder::forward("]),
     ("decoder", ["jfd3::DfineDecoder::forward("]),
     ("postprocess", ["jfd3::postprocess("]),
+    # The frame is the first of its size, so it also sizes the buffers and packs the GEMMs'
+    # weights (Conv2d::prepare): counted inside the frame, shown apart.
+    ("prepare (in the frame)", ["jfd3::Jfd3Model::prepare("]),
     ("frame (Detector::detect)", ["jfd3::Detector::detect("]),
 ]
 counts = {}
