@@ -1,13 +1,15 @@
 // The float32 GEMM of Conv2d's 1×1 and im2col paths and of Linear: Y[m, n] = W[m, k] · X[k, n] +
 // bias[m], X and Y row-major with row strides. Internal to jfd3_core; test_conv compares the convs
-// that take it (row and column remainders of the register block, several tiles) with conv2d_ref.
+// that take it (row and column remainders of the register block, several tiles) with conv2d_ref,
+// test_linear_norm the linears (the token form below) with linear_ref.
 //
-// Why not Eigen's (which these replaced, 8-12 % faster on the model's shapes): Eigen repacks W on
-// every call and zero-fills Y before the product; here W is packed once (Conv2d::prepare,
-// make_linear), the accumulators start from the bias, ReLU and LAB are applied before the store,
-// and X is packed per call into column panels read strictly in order (X's rows lie a whole map
-// apart, often a multiple of 4 KiB, so reading K of them side by side thrashes one L1 set; an
-// unpacked kernel tried in session 7 was slower than Eigen for that reason).
+// Why not Eigen's (which these replaced: 1.04–1.31× faster on the model's 1×1 shapes at 1 thread,
+// docs/performance.md "Session 8"): Eigen repacks W on every call and zero-fills Y before the
+// product; here W is packed once (Conv2d::prepare, make_linear), the accumulators start from the
+// bias, ReLU and LAB are applied before the store, and X is packed per call into column panels
+// read strictly in order (X's rows lie a whole map apart, often a multiple of 4 KiB, so reading K
+// of them side by side thrashes one L1 set; an unpacked kernel tried in session 7 was slower than
+// Eigen for that reason).
 //
 // Layouts:
 //   W: blocks of kGemmRows rows, [block][i][r] = W[block·kGemmRows + r, i], zero rows past m: the
