@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "jfd3/error.h"
+#include "jfd3/kernels/neighborhood_attention.h"
 
 namespace jfd3 {
 namespace {
@@ -18,10 +19,11 @@ using Strided = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
 // and to keep Eigen's packing buffers on the stack.
 constexpr int64_t kRowsPerTask = 16;
 
-// In-place soft-max of one row (Eigen's vectorised exp).
+// In-place soft-max of one row (exp_inplace: the polynomial exp of the neighbourhood attention).
 inline void softmax_row(float* s, int64_t n) {
   Eigen::Map<Eigen::ArrayXf> a(s, n);
-  a = (a - a.maxCoeff()).exp();
+  a -= a.maxCoeff();
+  exp_inplace(s, n);
   a *= 1.0f / a.sum();
 }
 
