@@ -68,31 +68,16 @@ inline void accumulate_row(const float* xc, const Geometry& g, const Conv2dParam
   }
 }
 
-// y = post_scale·act(y) + post_bias over one output row (the GEMMs start from the bias).
-void finish_row(const Epilogue& epi, float* y, int64_t n) {
-  activate_inplace(epi.act, y, n);
-  if (epi.post_scale != 1.0f || epi.post_bias != 0.0f) {
-    for (int64_t k = 0; k < n; ++k) y[k] = epi.post_scale * y[k] + epi.post_bias;
-  }
-}
-
-// y = post_scale·act(y + bias) + post_bias over one output row.
-void apply_epilogue(const Epilogue& epi, float bias, float* y, int64_t n) {
-  for (int64_t k = 0; k < n; ++k) y[k] += bias;
-  finish_row(epi, y, n);
-}
-
 // Columns per float32 GEMM call: the packed X (k × tile) fills kGemmTileFloats, whole panels.
 int64_t f32_tile(int64_t k) {
   return std::max<int64_t>(1, detail::kGemmTileFloats / k / detail::kGemmCols) * detail::kGemmCols;
 }
 
-// The part of the epilogue the float32 GEMM does in its registers (ReLU or none, then LAB), and
-// whether anything is left for finish_tile (the other activations, then LAB).
-bool in_registers(const Epilogue& epi) { return epi.act == Act::kNone || epi.act == Act::kReLU; }
+// The part of the epilogue the float32 GEMM does in its registers (ReLU or none, then LAB); what
+// is left for finish_tile otherwise (the other activations, then LAB).
 detail::GemmOutput gemm_output(const Epilogue& epi) {
   detail::GemmOutput out;
-  if (in_registers(epi)) {
+  if (detail::epilogue_in_one_pass(epi.act)) {
     if (epi.act == Act::kReLU) out.floor = 0.0f;
     out.scale = epi.post_scale;
     out.shift = epi.post_bias;
@@ -103,8 +88,8 @@ detail::GemmOutput gemm_output(const Epilogue& epi) {
 // Y's rows [0, m) × n columns of one GEMM call (row stride y_stride): the rest of its epilogue
 // while they are in cache.
 void finish_tile(const Epilogue& epi, int64_t m, float* y, int64_t y_stride, int64_t n) {
-  if (in_registers(epi)) return;
-  for (int64_t o = 0; o < m; ++o) finish_row(epi, y + o * y_stride, n);
+  if (detail::epilogue_in_one_pass(epi.act)) return;
+  for (int64_t o = 0; o < m; ++o) detail::epilogue_row(epi, 0.0f, y + o * y_stride, nullptr, n);
 }
 
 // The bf16 kernel's column tiles: the packed X of one (k·tile·2 bytes) stays in L2; scratch from
@@ -122,7 +107,9 @@ void gemm_bf16_tiled(const detail::Bf16Matrix& w, const float* x, int64_t x_stri
   for (int64_t c0 = 0; c0 < n; c0 += tile) {
     const int64_t cols = std::min(tile, n - c0);
     detail::gemm_bf16(w, x + c0, x_stride, cols, scratch, y + c0, y_stride);
-    for (int64_t o = 0; o < w.rows; ++o) apply_epilogue(epi, bias[o], y + o * y_stride + c0, cols);
+    for (int64_t o = 0; o < w.rows; ++o) {
+      detail::epilogue_row(epi, bias[o], y + o * y_stride + c0, nullptr, cols);
+    }
   }
 }
 
@@ -329,7 +316,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
                   }
                 }
               }
-              apply_epilogue(epi_, bias[o], out, g.wo);
+              detail::epilogue_row(epi_, bias[o], out, nullptr, g.wo);
             }
           },
           4);

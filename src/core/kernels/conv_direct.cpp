@@ -183,15 +183,17 @@ void block_rows_n(int nb, int rows, const float* x, const float* wk, const Dims&
   }
 }
 
-// The bias is added after the taps, as the reference and the previous loop did: starting the sum
-// from it rounds differently, enough to move a box of the detector parity test by 6e-3 px. ReLU or
-// no activation, LAB and the residual in the same pass over the row (it is in L1); the other
-// activations in a pass of their own. (Doing this in the kernel's registers before each store
-// measured 20 % slower on the UNet's convs, at 1 thread.)
-void finish_row(const Epilogue& epi, float bias, float* y, const float* residual, int64_t n) {
-  if (epi.act != Act::kNone && epi.act != Act::kReLU) {
-    for (int64_t k = 0; k < n; ++k) y[k] += bias;
+}  // namespace
+
+bool epilogue_in_one_pass(Act act) { return act == Act::kNone || act == Act::kReLU; }
+
+void epilogue_row(const Epilogue& epi, float bias, float* y, const float* residual, int64_t n) {
+  if (!epilogue_in_one_pass(epi.act)) {
+    if (bias != 0.0f) {
+      for (int64_t k = 0; k < n; ++k) y[k] += bias;
+    }
     activate_inplace(epi.act, y, n);
+    if (epi.post_scale == 1.0f && epi.post_bias == 0.0f && residual == nullptr) return;
     bias = 0.0f;
   }
   const float floor = epi.act == Act::kReLU ? 0.0f : -INFINITY;
@@ -210,8 +212,6 @@ void finish_row(const Epilogue& epi, float bias, float* y, const float* residual
     y[k] = residual != nullptr ? v + residual[k] : v;
   }
 }
-
-}  // namespace
 
 Tensor pack_direct_weights(const Tensor& weight, int groups) {
   const int64_t cout = weight.dim(0), cin_g = weight.dim(1), taps = weight.dim(2) * weight.dim(3);
@@ -275,7 +275,8 @@ void depthwise_padded(ConstTensorView x, const Dims& g, int stride, const float*
             }
             for (int q = 0; q < rows; ++q) {
               float* row = out_rows[q][0];
-              finish_row(epi, bias[c], row, residual ? residual + (row - y.data()) : nullptr, g.wo);
+              epilogue_row(epi, bias[c], row, residual ? residual + (row - y.data()) : nullptr,
+                           g.wo);
             }
           }
         }
@@ -338,7 +339,7 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
           for (int q = 0; q < rows; ++q) {
             for (int o = 0; o < nb; ++o) {
               float* row = out_rows[q][o];
-              finish_row(epi, bb[o], row, residual ? residual + (row - y.data()) : nullptr, g.wo);
+              epilogue_row(epi, bb[o], row, residual ? residual + (row - y.data()) : nullptr, g.wo);
             }
           }
         }

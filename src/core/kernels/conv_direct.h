@@ -27,6 +27,19 @@ constexpr int kDirectBlock = 4;
 // group) as [block][c][a][b][o in block], so the taps of one input value are adjacent.
 Tensor pack_direct_weights(const Tensor& weight, int groups);
 
+// Whether an epilogue's activation is ReLU or none: those two, LAB and a residual are applied in
+// one pass as max, FMA and add (by epilogue_row, and by the float32 GEMM in its registers).
+bool epilogue_in_one_pass(Act act);
+
+// y = post_scale·act(y + bias) + post_bias [+ residual] over one output row of n floats, residual
+// null or the matching residual row: the output pass of every conv path. The bias is added after
+// the taps, as the reference does (starting the sum from it rounds differently, enough to move a
+// box of the detector parity test by 6e-3 px). ReLU or none in one vectorised pass with LAB and
+// the residual (the row is in L1; doing this in the direct kernel's registers before each store
+// measured 20 % slower on the UNet's convs, at 1 thread); other activations through
+// activate_inplace first, skipping the adds and the LAB pass that would change nothing.
+void epilogue_row(const Epilogue& epi, float bias, float* y, const float* residual, int64_t n);
+
 // y = epi(conv(x) + bias) [+ residual] for stride 1 or 2 (the same in both directions:
 // supports_direct), any padding, dilation and groups. x [Cin, H, W], y preshaped [Cout, Ho, Wo],
 // residual null or [Cout, Ho, Wo] (added to each output row after the epilogue). packed from
