@@ -57,34 +57,84 @@ ThreadPool::~ThreadPool() {
   for (auto& t : workers_) t.join();
 }
 
-void ThreadPool::run(int64_t n, int chunks, Thunk thunk, void* ctx) {
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    job_n_ = n;
-    job_chunks_ = chunks;
-    job_thunk_ = thunk;
-    job_ctx_ = ctx;
-    pending_ = chunks - 1;
-    ++generation_;
-  }
-  wake_.notify_all();
-  int64_t b, e;
-  chunk_range(n, chunks, 0, &b, &e);
-  thunk(ctx, 0, b, e);
-  if (spin_until([this] { return pending_.load(std::memory_order_acquire) == 0; })) return;
-  std::unique_lock<std::mutex> lock(mutex_);
-  done_.wait(lock, [this] { return pending_ == 0; });
+int64_t ThreadPool::pieces(int64_t n, int64_t grain) const {
+  if (n <= 0) return 0;
+  const int64_t units = grain > 0 ? (n + grain - 1) / grain : n;
+  return threads_ <= 1 ? 1 : std::min<int64_t>(units, int64_t{threads_} * kPiecesPerThread);
 }
 
-float* ThreadPool::scratch(int chunk, int64_t floats) {
-  Scratch& s = scratch_[static_cast<std::size_t>(chunk)];
-  if (floats > s.capacity) {
-    // Rounded up to whole cache lines, as aligned_alloc requires a multiple of the alignment.
-    const std::size_t bytes = (static_cast<std::size_t>(floats) * sizeof(float) + 63) / 64 * 64;
-    s.data.reset(static_cast<float*>(std::aligned_alloc(64, bytes)));
-    if (!s.data) throw std::bad_alloc();
-    s.capacity = static_cast<int64_t>(bytes / sizeof(float));
+int64_t ThreadPool::max_piece(int64_t n, int64_t grain) const {
+  const int64_t p = pieces(n, grain);
+  if (p <= 1) return std::max<int64_t>(n, 0);
+  grain = std::max<int64_t>(grain, 1);
+  const int64_t units = (n + grain - 1) / grain;
+  return std::min(n, (units + p - 1) / p * grain);
+}
+
+void ThreadPool::run(int64_t n, int64_t grain, Thunk thunk, void* ctx) {
+  Job job;
+  job.n = n;
+  job.grain = std::max<int64_t>(grain, 1);
+  job.pieces = pieces(n, grain);
+  job.thunk = thunk;
+  job.ctx = ctx;
+  uint32_t gen;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    job_ = job;
+    gen = static_cast<uint32_t>(generation_.load(std::memory_order_relaxed) + 1);
+    done_pieces_.store(0, std::memory_order_relaxed);
+    next_.store(uint64_t{gen} << 32, std::memory_order_relaxed);
+    generation_.fetch_add(1, std::memory_order_release);
   }
+  wake_.notify_all();
+  work(0, gen, job);
+  const auto all_done = [&] { return done_pieces_.load(std::memory_order_acquire) == job.pieces; };
+  if (spin_until(all_done)) return;
+  std::unique_lock<std::mutex> lock(mutex_);
+  done_.wait(lock, all_done);
+}
+
+void ThreadPool::work(int thread, uint32_t generation, const Job& job) {
+  const int64_t units = (job.n + job.grain - 1) / job.grain;
+  uint64_t c = next_.load(std::memory_order_acquire);
+  for (;;) {
+    if (static_cast<uint32_t>(c >> 32) != generation) return;  // a newer job: this one is done
+    const int64_t piece = static_cast<int64_t>(c & 0xffffffffu);
+    if (piece >= job.pieces) return;
+    if (!next_.compare_exchange_weak(c, c + 1, std::memory_order_acq_rel)) continue;
+    int64_t ub, ue;
+    chunk_range(units, static_cast<int>(job.pieces), static_cast<int>(piece), &ub, &ue);
+    job.thunk(job.ctx, thread, ub * job.grain, std::min(job.n, ue * job.grain));
+    if (done_pieces_.fetch_add(1, std::memory_order_acq_rel) + 1 == job.pieces) {
+      // The last piece: wake the caller if it stopped spinning. Taking the mutex orders this
+      // after its check of the count, so the notification cannot fall between check and wait.
+      { std::lock_guard<std::mutex> lock(mutex_); }
+      done_.notify_one();
+    }
+    c = next_.load(std::memory_order_acquire);
+  }
+}
+
+void ThreadPool::grow(Scratch& s, int64_t floats) {
+  if (floats <= s.capacity) return;
+  // Rounded up to whole cache lines, as aligned_alloc requires a multiple of the alignment.
+  const std::size_t bytes = (static_cast<std::size_t>(floats) * sizeof(float) + 63) / 64 * 64;
+  s.data.reset(static_cast<float*>(std::aligned_alloc(64, bytes)));
+  if (!s.data) {
+    s.capacity = 0;
+    throw std::bad_alloc();
+  }
+  s.capacity = static_cast<int64_t>(bytes / sizeof(float));
+}
+
+void ThreadPool::reserve_scratch(int64_t floats) {
+  for (Scratch& s : scratch_) grow(s, floats);
+}
+
+float* ThreadPool::scratch(int thread, int64_t floats) {
+  Scratch& s = scratch_[static_cast<std::size_t>(thread)];
+  grow(s, floats);
   return s.data.get();
 }
 
@@ -97,31 +147,19 @@ int64_t ThreadPool::scratch_bytes() const {
 void ThreadPool::worker_loop(int index) {
   uint64_t seen = 0;
   for (;;) {
-    int64_t n;
-    int chunks;
-    Thunk thunk;
-    void* ctx;
     spin_until([&] {
       return stop_.load(std::memory_order_relaxed) ||
              generation_.load(std::memory_order_acquire) != seen;
     });
+    Job job;
     {
       std::unique_lock<std::mutex> lock(mutex_);
       wake_.wait(lock, [&] { return stop_ || generation_ != seen; });
       if (stop_) return;
       seen = generation_;
-      n = job_n_;
-      chunks = job_chunks_;
-      thunk = job_thunk_;
-      ctx = job_ctx_;
+      job = job_;
     }
-    if (index < chunks) {
-      int64_t b, e;
-      chunk_range(n, chunks, index, &b, &e);
-      thunk(ctx, index, b, e);
-      std::lock_guard<std::mutex> lock(mutex_);
-      if (--pending_ == 0) done_.notify_one();
-    }
+    work(index, static_cast<uint32_t>(seen), job);
   }
 }
 

@@ -3,12 +3,18 @@
 // ratios measured together, never numbers from different runs).
 //
 //   jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--precision fp32|bf16]...
-//              [--runs N] [--warmup N] [--json OUT] [--no-peers] [--work-dir DIR]
+//              [--runs N] [--warmup N] [--json OUT] [--no-peers] [--work-dir DIR] [--busy N]
 //
 // Each precision gets its own rows; the peers (float32) are timed once per size and thread
 // count, and every precision's ratios are taken against those same timings. With --threads 1
 // and 2 among the counts, the 1→2 speed-up is also measured with the two detectors taking turns
 // frame by frame (interleaved_scaling), which this machine's slow spells disturb less.
+//
+// After the table it measures this CPU's float32 FMA peak for each thread count (fma_peak.h) and,
+// with the peers' FLOP count, prints each configuration's sustained GFLOPS as a share of it.
+//
+// --busy N runs N threads that spin on nothing while everything is timed: the load of other
+// processes on the same cores, under which a detector must still use the cores it gets.
 //
 // --work-dir keeps the peers' input tensors and the ONNX exports in DIR and reuses an export found
 // there (exporting takes longer than timing; a later run in a quiet window then only times).
@@ -22,6 +28,7 @@
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -29,7 +36,9 @@
 #include <iostream>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
+#include <thread>
 #include <tuple>
 #include <vector>
 
@@ -37,6 +46,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "fma_peak.h"
 #include "jfd3/data/cli.h"
 #include "jfd3/data/json_io.h"
 #include "jfd3/detector.h"
@@ -51,14 +61,37 @@ namespace {
 const char* kUsage =
     "usage: jfd3_bench [--model FILE] [--size HxW]... [--threads N]... [--precision fp32|bf16]...\n"
     "                  [--runs N] [--warmup N] [--json OUT] [--no-peers] [--rss-only]\n"
-    "                  [--work-dir DIR]\n"
+    "                  [--work-dir DIR] [--busy N]\n"
     "defaults: sizes 512x640 and 640x640, threads 1 and 2, fp32, 30 runs after 3 warm-up runs.\n"
     "Peers (PyTorch via /usr/bin/python3, ONNX Runtime via node + scripts/install_ort.sh) run on\n"
     "the same weights and the same input tensor. --rss-only (one --size, one --threads) runs\n"
-    "the detector alone and prints its peak RSS as JSON (what the table's RSS column runs).\n";
+    "the detector alone and prints its peak RSS as JSON (what the table's RSS column runs).\n"
+    "--busy N keeps N spinning threads beside the detector and the peers while they are timed\n"
+    "(another process taking cores, as other nodes do on a robot's computer).\n";
 
 struct Stats {
   double min = 0, median = 0;
+};
+
+// --busy: threads that spin until destroyed, each as demanding of a core as a busy process.
+class BusyThreads {
+ public:
+  explicit BusyThreads(int n) {
+    for (int i = 0; i < n; ++i) {
+      threads_.emplace_back([this] {
+        while (!stop_.load(std::memory_order_relaxed)) {
+        }
+      });
+    }
+  }
+  ~BusyThreads() {
+    stop_ = true;
+    for (auto& t : threads_) t.join();
+  }
+
+ private:
+  std::atomic<bool> stop_{false};
+  std::vector<std::thread> threads_;
 };
 
 Stats stats(std::vector<double> v) {
@@ -159,6 +192,35 @@ void print_scaling(nlohmann::json& report) {
   }
 }
 
+// The float32 FMA peak measured now for each thread count, and each configuration's sustained
+// rate against it (the model's FLOPs come from the PyTorch peer's count, so only with peers): how
+// close a frame is to what this CPU can do at all, and what the 40 ms target of the headline
+// configuration asks of it.
+void print_peak(const std::vector<int>& thread_counts, nlohmann::json& report) {
+  for (const int t : thread_counts) {
+    const double peak = jfd3_tools::fma_peak_gflops(t);
+    report["fma_peak_gflops"][std::to_string(t)] = peak;
+    std::printf("fp32 FMA peak, %d thr: %.1f GFLOPS (12 register chains, best of 5)\n", t, peak);
+  }
+  if (!report.contains("gflops")) return;
+  for (auto& c : report["configs"]) {
+    const std::string size =
+        std::to_string(c["size"][0].get<int>()) + "x" + std::to_string(c["size"][1].get<int>());
+    if (!report["gflops"].contains(size)) continue;
+    const double gflop = report["gflops"][size].get<double>();
+    const double peak = report["fma_peak_gflops"][std::to_string(c["threads"].get<int>())];
+    const double rate = gflop / (c["jfd3_median_ms"].get<double>() * 1e-3);
+    c["sustained_gflops"] = rate;
+    std::printf("%s, %d thr, %s: %.2f GFLOP in %.2f ms = %.1f GFLOPS, %.0f%% of the fp32 peak\n",
+                size.c_str(), c["threads"].get<int>(), c["precision"].get<std::string>().c_str(),
+                gflop, c["jfd3_median_ms"].get<double>(), rate, 100 * rate / peak);
+    if (size == "512x640" && c["threads"] == 2) {
+      std::printf("  40 ms at %s on 2 threads needs %.1f GFLOPS: %.0f%% of the fp32 peak\n",
+                  size.c_str(), gflop / 0.040, 100 * gflop / 0.040 / peak);
+    }
+  }
+}
+
 // The 1→2 thread speed-up measured frame by frame: a 1-thread and a 2-thread detector take turns
 // on the same input (which one goes first alternates), and each pair's ratio is taken. This
 // machine's slow spells last seconds, longer than a frame: they fall on both frames of a pair,
@@ -218,6 +280,7 @@ int main(int argc, char** argv) {
   std::vector<jfd3::Precision> precisions;
   int runs = 30, warmup = 3;
   bool peers = true, rss_child = false;
+  int busy_threads = 0;
   try {
     ArgCursor args(argc, argv);
     while (!args.done()) {
@@ -232,6 +295,8 @@ int main(int argc, char** argv) {
         warmup = static_cast<int>(args.integer(a));
       else if (a == "--threads")
         thread_counts.push_back(static_cast<int>(args.integer(a)));
+      else if (a == "--busy")
+        busy_threads = static_cast<int>(args.integer(a));
       else if (a == "--no-peers")
         peers = false;
       else if (a == "--rss-only")
@@ -259,6 +324,7 @@ int main(int argc, char** argv) {
       }
     }
     if (runs < 1 || warmup < 0) throw UsageError{"--runs >= 1, --warmup >= 0"};
+    if (busy_threads < 0 || busy_threads > 64) throw UsageError{"--busy: 0 to 64 threads"};
     if (rss_child && (sizes.size() != 1 || thread_counts.size() != 1 || precisions.size() > 1)) {
       throw UsageError{
           "--rss-only takes exactly one --size and one --threads, at most one --precision"};
@@ -291,7 +357,16 @@ int main(int argc, char** argv) {
                            : fs::absolute(work_dir);  // the peers run in another directory
   fs::create_directories(tmp);
 
-  nlohmann::json report = {{"model", model}, {"runs", runs}, {"warmup", warmup}, {"configs", {}}};
+  nlohmann::json report = {{"model", model},
+                           {"runs", runs},
+                           {"warmup", warmup},
+                           {"busy_threads", busy_threads},
+                           {"configs", {}}};
+  std::optional<BusyThreads> busy;
+  if (busy_threads > 0) {
+    busy.emplace(busy_threads);
+    std::printf("jfd3_bench: %d busy thread(s) spinning beside everything timed\n", busy_threads);
+  }
   std::printf("jfd3_bench: %s, %d runs after %d warm-up, load %s\n", model.c_str(), runs, warmup,
               [] {
                 std::ifstream f("/proc/loadavg");
@@ -446,6 +521,8 @@ int main(int argc, char** argv) {
       return 1;
     }
   }
+  busy.reset();  // the peak is the CPU's, measured alone
+  print_peak(thread_counts, report);
   if (report.contains("params")) {
     std::printf("params %.3f M (inference path)", report["params"].get<double>() / 1e6);
     for (auto& [size, g] : report["gflops"].items())

@@ -25,6 +25,9 @@ constexpr int64_t kGemmMinChannels1x1 = 8;
 // 2.3 ms direct and 1.0 ms as a GEMM, its 8→16 2×2 1.08 and 0.85 ms (2 threads, 512×640); the
 // 8-channel convs (the UNet's, the stem's 16→8) gain little or lose, and stay direct.
 constexpr int64_t kGemmMinOutChannels = 16;
+// The GEMM paths' pieces of the pool are whole multiples of this many output columns: four of
+// the micro-kernel's 24-column panels, so that no piece but the map's last ends in a part panel.
+constexpr int64_t kColumnGrain = 4 * detail::kGemmCols;
 
 struct Geometry {
   int64_t cin, h, w, cout, kh, kw, ho, wo;
@@ -324,7 +327,9 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
     }
     case Algo::kGemm1x1: {
       // Y[Cout, HW] = W[Cout, Cin] · X[Cin, HW], split over column blocks.
+      // Every thread's scratch for the longest piece, before the call (thread_pool.h).
       if (bf16_ != nullptr) {
+        pool.reserve_scratch(bf16_tile_scratch(g.cin, pool.max_piece(hw, kColumnGrain)));
         pool.parallel_for_chunks(
             hw,
             [&](int chunk, int64_t begin, int64_t end) {
@@ -332,12 +337,14 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
               gemm_bf16_tiled(*bf16_, x.data() + begin, hw, end - begin, scratch, y.data() + begin,
                               hw, bias, epi_);
             },
-            64);
+            kColumnGrain);
         return;
       }
       const detail::F32Matrix& w = (*f32_)[0];
       const int64_t tile = f32_tile(g.cin);
       const detail::GemmOutput out = gemm_output(epi_);
+      pool.reserve_scratch(
+          detail::packed_x_floats(g.cin, std::min(tile, pool.max_piece(hw, kColumnGrain))));
       pool.parallel_for_chunks(
           hw,
           [&](int chunk, int64_t begin, int64_t end) {
@@ -349,7 +356,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
               finish_tile(epi_, g.cout, y.data() + t0, hw, cols);
             }
           },
-          64);
+          kColumnGrain);
       return;
     }
     case Algo::kIm2colGemm: {
@@ -360,11 +367,14 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       if (bf16_ != nullptr) {
         // The fp32 column tile, then its bf16 pairs behind it (64-byte aligned: 16 floats).
         const int64_t tile = bf16_tile(k);
+        const auto col_floats_of = [&](int64_t cols) { return (k * cols + 15) / 16 * 16; };
+        const int64_t cap = std::min(tile, pool.max_piece(hw, kColumnGrain));
+        pool.reserve_scratch(col_floats_of(cap) + bf16_tile_scratch(k, cap) + cap);
         pool.parallel_for_chunks(
             hw,
             [&](int chunk, int64_t begin, int64_t end) {
               const int64_t cols_max = std::min(tile, end - begin);
-              const int64_t col_floats = (k * cols_max + 15) / 16 * 16;
+              const int64_t col_floats = col_floats_of(cols_max);
               const int64_t pairs = bf16_tile_scratch(k, cols_max);
               float* col = pool.scratch(chunk, col_floats + pairs + cols_max);
               float* row = col + col_floats + pairs;
@@ -377,11 +387,17 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
                                 epi_);
               }
             },
-            64);
+            kColumnGrain);
         return;
       }
       const int64_t tile = f32_tile(k);
       const detail::GemmOutput out = gemm_output(epi_);
+      // The packed panels, then one column-matrix row behind them (64-byte aligned: 16 floats).
+      const auto panel_floats = [&](int64_t cols) {
+        return (detail::packed_x_floats(k, cols) + 15) / 16 * 16;
+      };
+      const int64_t cap = std::min(tile, pool.max_piece(hw, kColumnGrain));
+      pool.reserve_scratch(panel_floats(cap) + cap);
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
         const detail::F32Matrix& w = (*f32_)[grp];
         const float* xg = x.data() + grp * cin_g * g.h * g.w;
@@ -390,7 +406,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
             hw,
             [&](int chunk, int64_t begin, int64_t end) {
               const int64_t cols_max = std::min(tile, end - begin);
-              const int64_t packed = (detail::packed_x_floats(k, cols_max) + 15) / 16 * 16;
+              const int64_t packed = panel_floats(cols_max);
               float* xp = pool.scratch(chunk, packed + cols_max);
               float* row = xp + packed;
               for (int64_t t0 = begin; t0 < end; t0 += tile) {
@@ -402,7 +418,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
                 finish_tile(epi_, cout_g, yg + t0, hw, cols);
               }
             },
-            64);
+            kColumnGrain);
       }
       return;
     }

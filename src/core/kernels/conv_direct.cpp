@@ -252,6 +252,7 @@ void depthwise_padded(ConstTensorView x, const Dims& g, int stride, const float*
   gp.w = std::max<int64_t>(g.pl + g.w, g.wo * stride + (g.kw - 1) * g.d + 1);
   const int64_t plane = gp.h * gp.w;
   const int64_t rows_per_pass = stride == 1 && g.d == 1 ? 2 : 1;  // see vectors()
+  pool.reserve_scratch(plane);  // for every thread, before the call (thread_pool.h)
   pool.parallel_for_chunks(
       channels,
       [&](int chunk, int64_t begin, int64_t end) {

@@ -233,6 +233,7 @@ void Deconv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const 
   }
   const int64_t cin_g = cin_ / p_.groups, cout_g = cout_ / p_.groups;
   const int64_t sh = p_.stride_h, sw = p_.stride_w;
+  pool.reserve_scratch(wo);  // for every thread, before the call (thread_pool.h)
   pool.parallel_for_chunks(
       cout_ * ho,
       [&](int chunk, int64_t begin, int64_t end) {

@@ -117,7 +117,10 @@ void linear(ConstTensorView x, const LinearWeights& w, Act act, TensorView y, Th
   check(x, w, y, "linear");
   const int64_t tokens = x.dim(0), in = w.in_features(), out = w.out_features();
   const float* bias = w.bias.data();
-  const int64_t grain = std::max<int64_t>(1, kMinMacsPerTask / std::max<int64_t>(1, in * out));
+  // Whole register blocks of tokens per piece (the pool cuts at multiples of the grain).
+  const int64_t min_tokens = std::max<int64_t>(1, kMinMacsPerTask / std::max<int64_t>(1, in * out));
+  const int64_t grain =
+      (min_tokens + detail::kTokenRows - 1) / detail::kTokenRows * detail::kTokenRows;
   if (w.bf16 != nullptr) {
     pool.parallel_for(
         tokens,
