@@ -1,6 +1,6 @@
 // The float32 multiply-add peak of this CPU, measured: the denominator for "how close to the
 // machine's limit is a frame". Spec sheets do not say what a shared VM's vCPU delivers, and hosts
-// of the same kind differ (a Zen 4 host measured 115 GFLOPS per core, a Zen 3 host 96:
+// of the same kind differ (a Zen 4 host measured 115 GFLOPS per core, a Zen 3 host 86–102:
 // perf_notes.md, docs/performance.md), so jfd3_bench measures it in the same run as the frames it
 // relates it to.
 //
@@ -38,13 +38,9 @@ inline double fma_peak_gflops(int threads, int repeats = 5) {
         ready.fetch_add(1);
         while (!go.load(std::memory_order_acquire)) {
         }
+        // Without -ffast-math the compiler may not reassociate these, so all 20 M steps run.
         for (int64_t k = 0; k < kIters; ++k) {
           for (int c = 0; c < kChains; ++c) acc[c] = acc[c] * m + a;
-#if defined(__x86_64__)
-          asm volatile("" : "+x"(m));  // keeps the loop from being folded
-#elif defined(__aarch64__)
-          asm volatile("" : "+w"(m));
-#endif
         }
         float s = 0;
         for (int c = 0; c < kChains; ++c) s += acc[c][0];
