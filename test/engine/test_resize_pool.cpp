@@ -108,6 +108,8 @@ TEST(MaxPool2d, MatchesReferenceOverSweptShapes) {
       {5, 10, 7, 2, 2, 0, 1, 2, 0, true},   // asymmetric padding
       {3, 6, 6, 4, 3, 2, 2, 2, 2, false},   // windows over several pad rows
       {1, 5, 8, 3, 3, 0, 0, 0, 0, true},    // ceil with a 1-wide last window
+      {4, 6, 45, 2, 1, 0, 0, 1, 1, true},   // the stem's pool on rows wider than a vector
+      {2, 5, 37, 3, 1, 1, 1, 1, 1, false},  // stride 1 with a padded left column
   };
   std::mt19937 rng(7767517);
   for (const PoolCase& c : cases) {

@@ -82,7 +82,12 @@ void maxpool2d(ConstTensorView x, const MaxPool2dParams& p, TensorView y, Thread
               const int64_t j1 = std::max<int64_t>(
                   j0, std::min<int64_t>(wo, w - 1 - off < 0 ? 0 : (w - 1 - off) / s + 1));
               for (int64_t j = 0; j < j0; ++j) m[j] = std::max(m[j], 0.0f);
-              for (int64_t j = j0; j < j1; ++j) m[j] = std::max(m[j], xr[j * s + off]);
+              if (s == 1) {  // the stem's pool: contiguous, so the compiler vectorises it
+                const float* xo = xr + off;
+                for (int64_t j = j0; j < j1; ++j) m[j] = std::max(m[j], xo[j]);
+              } else {
+                for (int64_t j = j0; j < j1; ++j) m[j] = std::max(m[j], xr[j * s + off]);
+              }
               for (int64_t j = j1; j < wo && j * s + b < wp; ++j) m[j] = std::max(m[j], 0.0f);
             }
           }
