@@ -326,14 +326,15 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       return;
     }
     case Algo::kGemm1x1: {
-      // Y[Cout, HW] = W[Cout, Cin] · X[Cin, HW], split over column blocks.
-      // Every thread's scratch for the longest piece, before the call (thread_pool.h).
+      // Y[Cout, HW] = W[Cout, Cin] · X[Cin, HW], split over column blocks. Every thread's scratch
+      // is sized for the longest piece, once, before the call (thread_pool.h); each piece uses it.
       if (bf16_ != nullptr) {
-        pool.reserve_scratch(bf16_tile_scratch(g.cin, pool.max_piece(hw, kColumnGrain)));
+        const int64_t floats = bf16_tile_scratch(g.cin, pool.max_piece(hw, kColumnGrain));
+        pool.reserve_scratch(floats);
         pool.parallel_for_chunks(
             hw,
             [&](int chunk, int64_t begin, int64_t end) {
-              float* scratch = pool.scratch(chunk, bf16_tile_scratch(g.cin, end - begin));
+              float* scratch = pool.scratch(chunk, floats);
               gemm_bf16_tiled(*bf16_, x.data() + begin, hw, end - begin, scratch, y.data() + begin,
                               hw, bias, epi_);
             },
@@ -343,13 +344,13 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       const detail::F32Matrix& w = (*f32_)[0];
       const int64_t tile = f32_tile(g.cin);
       const detail::GemmOutput out = gemm_output(epi_);
-      pool.reserve_scratch(
-          detail::packed_x_floats(g.cin, std::min(tile, pool.max_piece(hw, kColumnGrain))));
+      const int64_t floats =
+          detail::packed_x_floats(g.cin, std::min(tile, pool.max_piece(hw, kColumnGrain)));
+      pool.reserve_scratch(floats);
       pool.parallel_for_chunks(
           hw,
           [&](int chunk, int64_t begin, int64_t end) {
-            float* xp =
-                pool.scratch(chunk, detail::packed_x_floats(g.cin, std::min(tile, end - begin)));
+            float* xp = pool.scratch(chunk, floats);
             for (int64_t t0 = begin; t0 < end; t0 += tile) {
               const int64_t cols = std::min(tile, end - t0);
               detail::gemm_f32(w, x.data() + t0, hw, cols, bias, xp, y.data() + t0, hw, out);
@@ -365,18 +366,17 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       // conv keeps a whole [k, H_out·W_out] matrix alive between frames.
       const int64_t k = cin_g * g.kh * g.kw;
       if (bf16_ != nullptr) {
-        // The fp32 column tile, then its bf16 pairs behind it (64-byte aligned: 16 floats).
+        // The fp32 column tile, then its bf16 pairs, then one column-matrix row (64-byte aligned:
+        // 16 floats), sized for the longest piece's tile and laid out so for every piece.
         const int64_t tile = bf16_tile(k);
-        const auto col_floats_of = [&](int64_t cols) { return (k * cols + 15) / 16 * 16; };
         const int64_t cap = std::min(tile, pool.max_piece(hw, kColumnGrain));
-        pool.reserve_scratch(col_floats_of(cap) + bf16_tile_scratch(k, cap) + cap);
+        const int64_t col_floats = (k * cap + 15) / 16 * 16;
+        const int64_t pairs = bf16_tile_scratch(k, cap);
+        pool.reserve_scratch(col_floats + pairs + cap);
         pool.parallel_for_chunks(
             hw,
             [&](int chunk, int64_t begin, int64_t end) {
-              const int64_t cols_max = std::min(tile, end - begin);
-              const int64_t col_floats = col_floats_of(cols_max);
-              const int64_t pairs = bf16_tile_scratch(k, cols_max);
-              float* col = pool.scratch(chunk, col_floats + pairs + cols_max);
+              float* col = pool.scratch(chunk, col_floats + pairs + cap);
               float* row = col + col_floats + pairs;
               for (int64_t t0 = begin; t0 < end; t0 += tile) {
                 const int64_t t1 = std::min(end, t0 + tile), cols = t1 - t0;
@@ -392,12 +392,11 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
       }
       const int64_t tile = f32_tile(k);
       const detail::GemmOutput out = gemm_output(epi_);
-      // The packed panels, then one column-matrix row behind them (64-byte aligned: 16 floats).
-      const auto panel_floats = [&](int64_t cols) {
-        return (detail::packed_x_floats(k, cols) + 15) / 16 * 16;
-      };
+      // The packed panels, then one column-matrix row behind them (64-byte aligned: 16 floats),
+      // sized for the longest piece's tile and laid out so for every piece.
       const int64_t cap = std::min(tile, pool.max_piece(hw, kColumnGrain));
-      pool.reserve_scratch(panel_floats(cap) + cap);
+      const int64_t packed = (detail::packed_x_floats(k, cap) + 15) / 16 * 16;
+      pool.reserve_scratch(packed + cap);
       for (int64_t grp = 0; grp < p_.groups; ++grp) {
         const detail::F32Matrix& w = (*f32_)[grp];
         const float* xg = x.data() + grp * cin_g * g.h * g.w;
@@ -405,9 +404,7 @@ void Conv2d::forward(ConstTensorView x, TensorView y, ThreadPool& pool) const {
         pool.parallel_for_chunks(
             hw,
             [&](int chunk, int64_t begin, int64_t end) {
-              const int64_t cols_max = std::min(tile, end - begin);
-              const int64_t packed = panel_floats(cols_max);
-              float* xp = pool.scratch(chunk, packed + cols_max);
+              float* xp = pool.scratch(chunk, packed + cap);
               float* row = xp + packed;
               for (int64_t t0 = begin; t0 < end; t0 += tile) {
                 const int64_t t1 = std::min(end, t0 + tile), cols = t1 - t0;
