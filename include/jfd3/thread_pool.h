@@ -109,8 +109,13 @@ class ThreadPool {
     std::unique_ptr<float[], FreeDeleter> data;
     int64_t capacity = 0;
   };
+  // Whole grains in [0, n) (the last may be short), the units pieces are cut from; a grain of 0
+  // or less counts as 1.
+  static int64_t grains(int64_t n, int64_t grain) {
+    return grain > 0 ? (n + grain - 1) / grain : n;
+  }
   struct Job {
-    int64_t n = 0, grain = 1, pieces = 0;
+    int64_t n = 0, grain = 1, grains = 0, pieces = 0;
     Thunk thunk = nullptr;
     void* ctx = nullptr;
   };

@@ -59,22 +59,21 @@ ThreadPool::~ThreadPool() {
 
 int64_t ThreadPool::pieces(int64_t n, int64_t grain) const {
   if (n <= 0) return 0;
-  const int64_t units = grain > 0 ? (n + grain - 1) / grain : n;
-  return threads_ <= 1 ? 1 : std::min<int64_t>(units, int64_t{threads_} * kPiecesPerThread);
+  return threads_ <= 1 ? 1
+                       : std::min<int64_t>(grains(n, grain), int64_t{threads_} * kPiecesPerThread);
 }
 
 int64_t ThreadPool::max_piece(int64_t n, int64_t grain) const {
   const int64_t p = pieces(n, grain);
   if (p <= 1) return std::max<int64_t>(n, 0);
-  grain = std::max<int64_t>(grain, 1);
-  const int64_t units = (n + grain - 1) / grain;
-  return std::min(n, (units + p - 1) / p * grain);
+  return std::min(n, (grains(n, grain) + p - 1) / p * std::max<int64_t>(grain, 1));
 }
 
 void ThreadPool::run(int64_t n, int64_t grain, Thunk thunk, void* ctx) {
   Job job;
   job.n = n;
   job.grain = std::max<int64_t>(grain, 1);
+  job.grains = grains(n, grain);
   job.pieces = pieces(n, grain);
   job.thunk = thunk;
   job.ctx = ctx;
@@ -96,7 +95,6 @@ void ThreadPool::run(int64_t n, int64_t grain, Thunk thunk, void* ctx) {
 }
 
 void ThreadPool::work(int thread, uint32_t generation, const Job& job) {
-  const int64_t units = (job.n + job.grain - 1) / job.grain;
   uint64_t c = next_.load(std::memory_order_acquire);
   for (;;) {
     if (static_cast<uint32_t>(c >> 32) != generation) return;  // a newer job: this one is done
@@ -104,7 +102,7 @@ void ThreadPool::work(int thread, uint32_t generation, const Job& job) {
     if (piece >= job.pieces) return;
     if (!next_.compare_exchange_weak(c, c + 1, std::memory_order_acq_rel)) continue;
     int64_t ub, ue;
-    chunk_range(units, static_cast<int>(job.pieces), static_cast<int>(piece), &ub, &ue);
+    chunk_range(job.grains, static_cast<int>(job.pieces), static_cast<int>(piece), &ub, &ue);
     job.thunk(job.ctx, thread, ub * job.grain, std::min(job.n, ue * job.grain));
     if (done_pieces_.fetch_add(1, std::memory_order_acq_rel) + 1 == job.pieces) {
       // The last piece: wake the caller if it stopped spinning. Taking the mutex orders this
