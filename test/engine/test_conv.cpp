@@ -92,6 +92,21 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {16, 16, 5, 1, 1, 16, 6, 20, 2, 2, 2, 2, Act::kSiLU},    // 2 + 16 inside + 2
       {12, 12, 5, 1, 1, 12, 5, 40, 2, 2, 2, 2, Act::kReLU},    // 2 + 24 + 8 + 4 tail + 2
       {2, 2, 3, 1, 30, 1, 4, 70, 30, 30, 30, 30, Act::kNone},  // span 68 > 64: scalar borders
+      // The same-size kernel (K = 1, 2, 3; output as large as the input; at least 16 columns):
+      // edge vectors only (16), an overlapping inside tail (17, 25, 41), 24 + 8 inside (48),
+      // every block remainder, row pairs with odd heights, 16 input channels (its limit) and 17
+      // (the generic kernel), the stem's 2×2 with its right/bottom padding.
+      {2, 2, 3, 1, 1, 1, 7, 16, 1, 1, 1, 1, Act::kReLU},   // left + right edge vectors
+      {4, 4, 3, 1, 1, 1, 5, 17, 1, 1, 1, 1, Act::kNone},   // 8 + overlapping tail + 8
+      {8, 8, 3, 1, 1, 1, 6, 48, 1, 1, 1, 1, Act::kReLU},   // 8 + 24 + 8 + 8
+      {3, 5, 3, 1, 1, 1, 9, 41, 1, 1, 1, 1, Act::kSiLU},   // 5 = 4 + 1, odd height
+      {8, 3, 3, 1, 1, 1, 4, 25, 1, 1, 1, 1, Act::kNone},   // fe.5-like 8 -> 3
+      {16, 4, 3, 1, 1, 1, 5, 33, 1, 1, 1, 1, Act::kReLU},  // 16 input channels
+      {14, 2, 1, 1, 1, 1, 5, 37, 0, 0, 0, 0, Act::kNone},  // 1x1, row pairs, odd height
+      {5, 7, 1, 1, 1, 1, 3, 16, 0, 0, 0, 0, Act::kReLU},   // 1x1, 7 = 4 + 3
+      {17, 2, 1, 1, 1, 1, 4, 20, 0, 0, 0, 0, Act::kNone},  // 17 inputs: generic kernel
+      {16, 8, 2, 1, 1, 1, 7, 19, 0, 0, 1, 1, Act::kReLU},  // stem2a-like 2x2
+      {6, 2, 2, 1, 1, 1, 5, 40, 0, 0, 1, 1, Act::kNone},   // 2x2, row pairs
       // im2col at stride 2: zero columns left and right of the copied ones, rows outside.
       {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},  // stem3-like
       {24, 12, 3, 2, 2, 1, 15, 21, 2, 0, 1, 3, Act::kSiLU},  // dilated, asymmetric padding

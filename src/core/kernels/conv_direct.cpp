@@ -183,6 +183,147 @@ void block_rows_n(int nb, int rows, const float* x, const float* wk, const Dims&
   }
 }
 
+// "Same"-size convs, K×K with K = 1, 2 or 3, stride 1, no dilation, padding P = (K − 1) / 2 left
+// and top and K − 1 − P right and bottom (the output as large as the input), at most kMaxSameCin
+// input channels: the FDD's 3×3 convs (2→2 at full resolution, 4→4 at ½, 8→8 at ¼), its direct
+// 1×1 ones and the stem's 16→8 2×2. K is known at compile time, so the loops over the taps have
+// constant trip counts: the compiler unrolls them and keeps the kernel-row choice and the row-pair
+// bookkeeping out of the inner loop, where the generic kernel above pays for them per input row
+// (the same sums; best of 200 calls at 1 thread, 512×640: 1.26–1.86× faster on the FDD's 3×3
+// shapes, 1.42–1.73× on its 1×1 ones, 1.10× on the stem's 2×2; the FDD 1.28× over the frame).
+// Applying the epilogue in the registers before the store, tried here too, was slower on all but
+// the 2×2 (0.75–1.10×), as in the generic kernel. The first and last vector of a row read the
+// padding column as a zero shifted into the vector (no padded copy of the row); rows outside the
+// map are skipped, as pixel() skips them.
+constexpr int64_t kMaxSameCin = 16;
+enum Edge { kInside, kLeft, kRight };
+
+template <int K>
+constexpr int kPadBefore = (K - 1) / 2;  // left and top; K − 1 − this right and bottom
+
+// Vector n of the N at column j, kernel column b: x[j − P + b + 8n .. +8). kLeft (j = 0, N = 1,
+// K = 3): lane 0 of b = 0 is the left padding; kRight (j = w − 8, N = 1, K = 2 or 3): lane 7 of
+// b = K − 1 the right padding.
+template <int K, Edge E>
+inline V8 tap(const float* xr, int64_t j, int b, int n) {
+  const V8 zero{};
+  if (E == kLeft && b == 0) {
+    return __builtin_shufflevector(zero, load8(xr), 0, 8, 9, 10, 11, 12, 13, 14);
+  }
+  if (E == kRight && b == K - 1) {
+    return __builtin_shufflevector(load8(xr + j), zero, 1, 2, 3, 4, 5, 6, 7, 8);
+  }
+  return load8(xr + j - kPadBefore<K> + b + 8 * n);
+}
+
+// N vectors of 8 output pixels from column j in R output rows (a row pair as in vectors()) for B
+// output channels. rows[c][t] is input row i − P + t of channel c, null outside the map. Each
+// lane adds its taps in pixel()'s order (channel, kernel row, kernel column), skipping the same
+// rows and adding the padding columns' zeros (w·0 + acc = acc).
+template <int K, int B, int N, int R, Edge E>
+inline void vectors_same(const float* const (*rows)[4], int64_t cin, const float* wk, int64_t j,
+                         float* const* const* out) {
+  V8 acc[R][B][N];
+  for (int q = 0; q < R; ++q) {
+    for (int o = 0; o < B; ++o) {
+      for (int n = 0; n < N; ++n) acc[q][o][n] = V8{};
+    }
+  }
+  for (int64_t c = 0; c < cin; ++c) {
+#pragma GCC unroll 4
+    for (int t = 0; t < K - 1 + R; ++t) {
+      const float* xr = rows[c][t];
+      if (xr == nullptr) continue;
+#pragma GCC unroll 3
+      for (int b = 0; b < K; ++b) {
+        V8 xv[N];
+        for (int n = 0; n < N; ++n) xv[n] = tap<K, E>(xr, j, b, n);
+#pragma GCC unroll 2
+        for (int q = 0; q < R; ++q) {
+          const int a = t - q;
+          if (a < 0 || a >= K) continue;
+          const float* wv = wk + ((c * K + a) * K + b) * B;
+          for (int o = 0; o < B; ++o) {
+            for (int n = 0; n < N; ++n) acc[q][o][n] += wv[o] * xv[n];
+          }
+        }
+      }
+    }
+  }
+  for (int q = 0; q < R; ++q) {
+    for (int o = 0; o < B; ++o) {
+      for (int n = 0; n < N; ++n) store8(out[q][o] + j + 8 * n, acc[q][o][n]);
+    }
+  }
+}
+
+// Output rows i .. i + R − 1 of a block of B channels, wo = w ≥ 16: the left edge vector (K = 3),
+// inside vectors of 24 (where the accumulators fit, B·R ≤ 4), 16 and 8, an overlapping inside
+// tail (same sums, as in block_rows), the right edge vector (K = 2, 3).
+template <int K, int B, int R>
+void block_rows_same(const float* x, const float* wk, const Dims& g, int64_t i,
+                     float* const* const* out) {
+  const float* rows[kMaxSameCin][4];
+  for (int64_t c = 0; c < g.cin_g; ++c) {
+    for (int t = 0; t < K - 1 + R; ++t) {
+      const int64_t r = i - kPadBefore<K> + t;
+      rows[c][t] = r >= 0 && r < g.h ? x + (c * g.h + r) * g.w : nullptr;
+    }
+  }
+  const int64_t cin = g.cin_g, w = g.w;
+  constexpr bool left = kPadBefore < K >> 0, right = K - 1 - kPadBefore < K >> 0;
+  const int64_t end = right ? w - 8 : w;  // the inside vectors' columns: [j, end)
+  int64_t j = 0;
+  if constexpr (left) {
+    vectors_same<K, B, 1, R, kLeft>(rows, cin, wk, 0, out);
+    j = 8;
+  }
+  if constexpr (B * R <= 4) {
+    for (; j + 24 <= end; j += 24) vectors_same<K, B, 3, R, kInside>(rows, cin, wk, j, out);
+  }
+  for (; j + 16 <= end; j += 16) vectors_same<K, B, 2, R, kInside>(rows, cin, wk, j, out);
+  for (; j + 8 <= end; j += 8) vectors_same<K, B, 1, R, kInside>(rows, cin, wk, j, out);
+  if (j < end) vectors_same<K, B, 1, R, kInside>(rows, cin, wk, end - 8, out);
+  if constexpr (right) vectors_same<K, B, 1, R, kRight>(rows, cin, wk, w - 8, out);
+}
+
+template <int K>
+void block_rows_same_n(int nb, int rows, const float* x, const float* wk, const Dims& g, int64_t i,
+                       float* const* const* out) {
+  if (rows == 2) {
+    if (nb == 2) return block_rows_same<K, 2, 2>(x, wk, g, i, out);
+    return block_rows_same<K, 1, 2>(x, wk, g, i, out);
+  }
+  switch (nb) {
+    case 4:
+      return block_rows_same<K, 4, 1>(x, wk, g, i, out);
+    case 3:
+      return block_rows_same<K, 3, 1>(x, wk, g, i, out);
+    case 2:
+      return block_rows_same<K, 2, 1>(x, wk, g, i, out);
+    default:
+      return block_rows_same<K, 1, 1>(x, wk, g, i, out);
+  }
+}
+
+// The block_rows_same kernel for this conv, or null where the generic one runs.
+using BlockRowsFn = void (*)(int, int, const float*, const float*, const Dims&, int64_t,
+                             float* const* const*);
+BlockRowsFn same_kernel(const Dims& g, const Conv2dParams& p) {
+  const bool same = p.stride_h == 1 && g.d == 1 && g.kh == g.kw && g.kh <= 3 &&
+                    g.pt == (g.kh - 1) / 2 && g.pl == (g.kw - 1) / 2 && g.ho == g.h &&
+                    g.wo == g.w && g.w >= 16 && g.cin_g <= kMaxSameCin;
+  if (!same) return nullptr;
+  switch (g.kh) {
+    case 3:
+      return block_rows_same_n<3>;
+    case 2:
+      return block_rows_same_n<2>;
+    default:
+      return block_rows_same_n<1>;
+  }
+}
+
 }  // namespace
 
 bool epilogue_in_one_pass(Act act) { return act == Act::kNone || act == Act::kReLU; }
@@ -312,6 +453,7 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
   // input rows (stride 1, no dilation); see vectors().
   const int64_t rows_per_task = p.stride_h == 1 && g.d == 1 && cout_g <= 2 ? 2 : 1;
   const int64_t row_tasks = (g.ho + rows_per_task - 1) / rows_per_task;
+  const BlockRowsFn same_rows = same_kernel(g, p);
   // One task per (block, group of output rows); rows are independent and each sums its taps in the
   // same order whatever the grouping, so any split over threads gives the same result.
   pool.parallel_for(
@@ -331,7 +473,9 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
             for (int o = 0; o < nb; ++o)
               out_rows[q][o] = y.data() + (o_first + o) * hw + (i + q) * g.wo;
           }
-          if (p.stride_h == 2) {
+          if (same_rows != nullptr) {
+            same_rows(nb, rows, xg, wk, g, i, out);
+          } else if (p.stride_h == 2) {
             block_rows_n<2>(nb, rows, xg, wk, g, i, out);
           } else {
             block_rows_n<1>(nb, rows, xg, wk, g, i, out);
