@@ -107,6 +107,14 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {17, 2, 1, 1, 1, 1, 4, 20, 0, 0, 0, 0, Act::kNone},  // 17 inputs: generic kernel
       {16, 8, 2, 1, 1, 1, 7, 19, 0, 0, 1, 1, Act::kReLU},  // stem2a-like 2x2
       {6, 2, 2, 1, 1, 1, 5, 40, 0, 0, 1, 1, Act::kNone},   // 2x2, row pairs
+      // The fixed kernel's 3×3 stride-2 halving convs (even width, at least 16 output columns):
+      // left + right edge vectors (32), 8 + tail + 8 (40), 24 inside (80), odd heights, 16
+      // inputs, depthwise (no padded copy), and an odd width (the generic kernel).
+      {4, 8, 3, 2, 1, 1, 10, 32, 1, 1, 1, 1, Act::kReLU},    // fe.2-like, wo = 16
+      {2, 4, 3, 2, 1, 1, 11, 40, 1, 1, 1, 1, Act::kNone},    // fe.1-like, odd height
+      {16, 3, 3, 2, 1, 1, 7, 80, 1, 1, 1, 1, Act::kSiLU},    // 16 inputs, 3 outputs
+      {24, 24, 3, 2, 1, 24, 9, 48, 1, 1, 1, 1, Act::kNone},  // depthwise downsample
+      {8, 8, 3, 2, 1, 8, 6, 41, 1, 1, 1, 1, Act::kReLU},     // odd width: padded copy
       // im2col at stride 2: zero columns left and right of the copied ones, rows outside.
       {32, 16, 3, 2, 1, 1, 20, 26, 1, 1, 1, 1, Act::kReLU},  // stem3-like
       {24, 12, 3, 2, 2, 1, 15, 21, 2, 0, 1, 3, Act::kSiLU},  // dilated, asymmetric padding

@@ -183,30 +183,50 @@ void block_rows_n(int nb, int rows, const float* x, const float* wk, const Dims&
   }
 }
 
-// "Same"-size convs, K×K with K = 1, 2 or 3, stride 1, no dilation, padding P = (K − 1) / 2 left
-// and top and K − 1 − P right and bottom (the output as large as the input), at most kMaxSameCin
-// input channels: the FDD's 3×3 convs (2→2 at full resolution, 4→4 at ½, 8→8 at ¼), its direct
-// 1×1 ones and the stem's 16→8 2×2. K is known at compile time, so the loops over the taps have
-// constant trip counts: the compiler unrolls them and keeps the kernel-row choice and the row-pair
-// bookkeeping out of the inner loop, where the generic kernel above pays for them per input row
-// (the same sums; best of 200 calls at 1 thread, 512×640: 1.26–1.86× faster on the FDD's 3×3
-// shapes, 1.42–1.73× on its 1×1 ones, 1.10× on the stem's 2×2; the FDD 1.28× over the frame).
-// Applying the epilogue in the registers before the store, tried here too, was slower on all but
-// the 2×2 (0.75–1.10×), as in the generic kernel. The first and last vector of a row read the
-// padding column as a zero shifted into the vector (no padded copy of the row); rows outside the
-// map are skipped, as pixel() skips them.
+// Kernels with the kernel size K and the stride S fixed at compile time, for the model's shapes
+// (fixed_kernel, depthwise_kernel below): the loops over the taps have constant trip counts, so
+// the compiler unrolls them and keeps the kernel-row choice and the row-pair bookkeeping out of
+// the inner loop, where the generic kernel above pays for them per input row. Same sums as the
+// generic kernel, in the same order (the tests compare both with conv2d_ref). Best of 200 calls
+// at 1 thread, 512×640 maps, against the generic kernel: 1.26–1.86× on the FDD's 3×3 shapes,
+// 1.42–1.73× on its 1×1 ones, 1.10× on the stem's 2×2, 1.21–1.43× on the FDD's stride-2 convs,
+// 1.26–1.34× on the depthwise 5×5 and 7×7 ones and 1.47–1.53× on the 3×3 stride-2 depthwise ones;
+// the FDD 1.28× over the frame. Applying the epilogue in the registers before the store, tried
+// here too, was slower on all but the 2×2 (0.75–1.10×), as in the generic kernel.
+//
+// Without a padded copy (fixed_kernel): "same"-size convs, K = 1, 2 or 3 at stride 1 with padding
+// P = (K − 1) / 2 left and top and K − 1 − P right and bottom, and 3×3 convs at stride 2 with
+// padding 1 that halve an even width; at most kMaxSameCin input channels, at least 16 output
+// columns. The first and last vector of a row read the padding column as a zero shifted into the
+// vector; rows outside the map are skipped, as pixel() skips them.
 constexpr int64_t kMaxSameCin = 16;
+// Input rows one pass reads per channel, at most: K − 1 + R for K ≤ 7 (the depthwise convs below).
+constexpr int kRowTable = 8;
 enum Edge { kInside, kLeft, kRight };
 
 template <int K>
 constexpr int kPadBefore = (K - 1) / 2;  // left and top; K − 1 − this right and bottom
 
-// Vector n of the N at column j, kernel column b: x[j − P + b + 8n .. +8). kLeft (j = 0, N = 1,
-// K = 3): lane 0 of b = 0 is the left padding; kRight (j = w − 8, N = 1, K = 2 or 3): lane 7 of
-// b = K − 1 the right padding.
-template <int K, Edge E>
+// The 8 odd-indexed floats of p[0..16).
+inline V8 load8_odd(const float* p) {
+  return __builtin_shufflevector(load8(p), load8(p + 8), 1, 3, 5, 7, 9, 11, 13, 15);
+}
+
+// Vector n of the N at output column j, kernel column b: the inputs x[j·S − P + b + 8·S·n + S·l]
+// of its lanes l. kLeft (j = 0, N = 1): lane 0 of b = 0 is the left padding. kRight (j = wo − 8,
+// N = 1): at stride 1 lane 7 of b = K − 1 is the right padding; at stride 2 (w = 2·wo, no right
+// padding read) b = 2 takes the odd floats of x[2j .. 2j + 16), not the even ones of
+// x[2j + 1 .. 2j + 17), whose last lies past the row.
+template <int K, int S, Edge E>
 inline V8 tap(const float* xr, int64_t j, int b, int n) {
   const V8 zero{};
+  if constexpr (S == 2) {  // K = 3, padding 1, the width twice wo (fixed_kernel)
+    if (E == kLeft && b == 0) {
+      return __builtin_shufflevector(zero, load8_even(xr + 1), 0, 8, 9, 10, 11, 12, 13, 14);
+    }
+    if (E == kRight && b == 2) return load8_odd(xr + 2 * j);
+    return load8_even(xr + 2 * j - kPadBefore<K> + b + 16 * n);
+  }
   if (E == kLeft && b == 0) {
     return __builtin_shufflevector(zero, load8(xr), 0, 8, 9, 10, 11, 12, 13, 14);
   }
@@ -216,13 +236,15 @@ inline V8 tap(const float* xr, int64_t j, int b, int n) {
   return load8(xr + j - kPadBefore<K> + b + 8 * n);
 }
 
-// N vectors of 8 output pixels from column j in R output rows (a row pair as in vectors()) for B
-// output channels. rows[c][t] is input row i − P + t of channel c, null outside the map. Each
-// lane adds its taps in pixel()'s order (channel, kernel row, kernel column), skipping the same
-// rows and adding the padding columns' zeros (w·0 + acc = acc).
-template <int K, int B, int N, int R, Edge E>
-inline void vectors_same(const float* const (*rows)[4], int64_t cin, const float* wk, int64_t j,
-                         float* const* const* out) {
+// N vectors of 8 output pixels from column j in R output rows (a row pair as in vectors(), at
+// stride 1) for B output channels. rows[c][t] is input row i·S − P + t of channel c, null outside
+// the map. Each lane adds its taps in pixel()'s order (channel, kernel row, kernel column),
+// skipping the same rows and adding the padding columns' zeros (w·0 + acc = acc).
+template <int K, int S, int B, int N, int R, Edge E>
+inline void vectors_fixed(const float* const (*rows)[kRowTable], int64_t cin, const float* wk,
+                          int64_t j, float* const* const* out) {
+  static_assert(R == 1 || S == 1, "row pairs at stride 1 only");
+  static_assert(K - 1 + R <= kRowTable, "row table too small");
   V8 acc[R][B][N];
   for (int q = 0; q < R; ++q) {
     for (int o = 0; o < B; ++o) {
@@ -230,14 +252,14 @@ inline void vectors_same(const float* const (*rows)[4], int64_t cin, const float
     }
   }
   for (int64_t c = 0; c < cin; ++c) {
-#pragma GCC unroll 4
+#pragma GCC unroll 8
     for (int t = 0; t < K - 1 + R; ++t) {
       const float* xr = rows[c][t];
       if (xr == nullptr) continue;
-#pragma GCC unroll 3
+#pragma GCC unroll 8
       for (int b = 0; b < K; ++b) {
         V8 xv[N];
-        for (int n = 0; n < N; ++n) xv[n] = tap<K, E>(xr, j, b, n);
+        for (int n = 0; n < N; ++n) xv[n] = tap<K, S, E>(xr, j, b, n);
 #pragma GCC unroll 2
         for (int q = 0; q < R; ++q) {
           const int a = t - q;
@@ -257,70 +279,128 @@ inline void vectors_same(const float* const (*rows)[4], int64_t cin, const float
   }
 }
 
-// Output rows i .. i + R − 1 of a block of B channels, wo = w ≥ 16: the left edge vector (K = 3),
+// Output rows i .. i + R − 1 of a block of B channels, wo ≥ 16: the left edge vector (P > 0),
 // inside vectors of 24 (where the accumulators fit, B·R ≤ 4), 16 and 8, an overlapping inside
-// tail (same sums, as in block_rows), the right edge vector (K = 2, 3).
-template <int K, int B, int R>
-void block_rows_same(const float* x, const float* wk, const Dims& g, int64_t i,
-                     float* const* const* out) {
-  const float* rows[kMaxSameCin][4];
+// tail (same sums, as in block_rows), the right edge vector (right padding, or stride 2).
+template <int K, int S, int B, int R>
+void block_rows_fixed(const float* x, const float* wk, const Dims& g, int64_t i,
+                      float* const* const* out) {
+  constexpr int pad = kPadBefore<K>;
+  const float* rows[kMaxSameCin][kRowTable];
   for (int64_t c = 0; c < g.cin_g; ++c) {
     for (int t = 0; t < K - 1 + R; ++t) {
-      const int64_t r = i - kPadBefore<K> + t;
+      const int64_t r = i * S - pad + t;
       rows[c][t] = r >= 0 && r < g.h ? x + (c * g.h + r) * g.w : nullptr;
     }
   }
-  const int64_t cin = g.cin_g, w = g.w;
-  constexpr bool left = kPadBefore < K >> 0, right = K - 1 - kPadBefore < K >> 0;
-  const int64_t end = right ? w - 8 : w;  // the inside vectors' columns: [j, end)
+  const int64_t cin = g.cin_g, wo = g.wo;
+  // At stride 2 the last vector is an edge one too: its last tap is the map's last column, and
+  // an inside load of it would read one float past the row.
+  constexpr bool left = pad > 0, right = S == 2 || K - 1 - pad > 0;
+  const int64_t end = right ? wo - 8 : wo;  // the inside vectors' columns: [j, end)
   int64_t j = 0;
   if constexpr (left) {
-    vectors_same<K, B, 1, R, kLeft>(rows, cin, wk, 0, out);
+    vectors_fixed<K, S, B, 1, R, kLeft>(rows, cin, wk, 0, out);
     j = 8;
   }
   if constexpr (B * R <= 4) {
-    for (; j + 24 <= end; j += 24) vectors_same<K, B, 3, R, kInside>(rows, cin, wk, j, out);
+    for (; j + 24 <= end; j += 24) vectors_fixed<K, S, B, 3, R, kInside>(rows, cin, wk, j, out);
   }
-  for (; j + 16 <= end; j += 16) vectors_same<K, B, 2, R, kInside>(rows, cin, wk, j, out);
-  for (; j + 8 <= end; j += 8) vectors_same<K, B, 1, R, kInside>(rows, cin, wk, j, out);
-  if (j < end) vectors_same<K, B, 1, R, kInside>(rows, cin, wk, end - 8, out);
-  if constexpr (right) vectors_same<K, B, 1, R, kRight>(rows, cin, wk, w - 8, out);
+  for (; j + 16 <= end; j += 16) vectors_fixed<K, S, B, 2, R, kInside>(rows, cin, wk, j, out);
+  for (; j + 8 <= end; j += 8) vectors_fixed<K, S, B, 1, R, kInside>(rows, cin, wk, j, out);
+  if (j < end) vectors_fixed<K, S, B, 1, R, kInside>(rows, cin, wk, end - 8, out);
+  if constexpr (right) vectors_fixed<K, S, B, 1, R, kRight>(rows, cin, wk, wo - 8, out);
 }
 
-template <int K>
-void block_rows_same_n(int nb, int rows, const float* x, const float* wk, const Dims& g, int64_t i,
-                       float* const* const* out) {
-  if (rows == 2) {
-    if (nb == 2) return block_rows_same<K, 2, 2>(x, wk, g, i, out);
-    return block_rows_same<K, 1, 2>(x, wk, g, i, out);
+template <int K, int S>
+void block_rows_fixed_n(int nb, int rows, const float* x, const float* wk, const Dims& g, int64_t i,
+                        float* const* const* out) {
+  if constexpr (S == 1) {
+    if (rows == 2) {
+      if (nb == 2) return block_rows_fixed<K, S, 2, 2>(x, wk, g, i, out);
+      return block_rows_fixed<K, S, 1, 2>(x, wk, g, i, out);
+    }
   }
   switch (nb) {
     case 4:
-      return block_rows_same<K, 4, 1>(x, wk, g, i, out);
+      return block_rows_fixed<K, S, 4, 1>(x, wk, g, i, out);
     case 3:
-      return block_rows_same<K, 3, 1>(x, wk, g, i, out);
+      return block_rows_fixed<K, S, 3, 1>(x, wk, g, i, out);
     case 2:
-      return block_rows_same<K, 2, 1>(x, wk, g, i, out);
+      return block_rows_fixed<K, S, 2, 1>(x, wk, g, i, out);
     default:
-      return block_rows_same<K, 1, 1>(x, wk, g, i, out);
+      return block_rows_fixed<K, S, 1, 1>(x, wk, g, i, out);
   }
 }
 
-// The block_rows_same kernel for this conv, or null where the generic one runs.
+// The block_rows_fixed kernel for this conv, or null where the generic one runs (or, for a
+// depthwise conv, depthwise_padded): the FDD's convs, the stem's 2×2 and the 3×3 stride-2
+// downsampling convs, the backbone's depthwise ones among them (for those, copying each plane
+// with its padding was most of the time).
 using BlockRowsFn = void (*)(int, int, const float*, const float*, const Dims&, int64_t,
                              float* const* const*);
-BlockRowsFn same_kernel(const Dims& g, const Conv2dParams& p) {
-  const bool same = p.stride_h == 1 && g.d == 1 && g.kh == g.kw && g.kh <= 3 &&
-                    g.pt == (g.kh - 1) / 2 && g.pl == (g.kw - 1) / 2 && g.ho == g.h &&
-                    g.wo == g.w && g.w >= 16 && g.cin_g <= kMaxSameCin;
+BlockRowsFn fixed_kernel(const Dims& g, const Conv2dParams& p) {
+  if (g.d != 1 || g.kh != g.kw || g.wo < 16 || g.cin_g > kMaxSameCin) return nullptr;
+  if (p.stride_h == 2) {
+    const bool halving =
+        g.kh == 3 && g.pt == 1 && g.pl == 1 && g.w == 2 * g.wo && g.ho == (g.h - 1) / 2 + 1;
+    return halving ? block_rows_fixed_n<3, 2> : nullptr;
+  }
+  const bool same = p.stride_h == 1 && g.kh <= 3 && g.pt == (g.kh - 1) / 2 &&
+                    g.pl == (g.kw - 1) / 2 && g.ho == g.h && g.wo == g.w;
   if (!same) return nullptr;
   switch (g.kh) {
     case 3:
-      return block_rows_same_n<3>;
+      return block_rows_fixed_n<3, 1>;
     case 2:
-      return block_rows_same_n<2>;
+      return block_rows_fixed_n<2, 1>;
     default:
-      return block_rows_same_n<1>;
+      return block_rows_fixed_n<1, 1>;
+  }
+}
+
+// One depthwise channel's output rows i .. i + R − 1 over its zero-padded copy (depthwise_padded:
+// every tap inside the copy, wo ≥ 8): inside vectors of 24, 16 and 8 and an overlapping tail. The
+// 5×5 and 7×7 convs (the backbone's light blocks, FSGM's LePE).
+template <int K, int S, int R>
+void depthwise_rows_fixed(const float* pad, const Dims& gp, const float* wk, int64_t i,
+                          float* const* const* out) {
+  const float* rows[1][kRowTable];
+  for (int t = 0; t < K - 1 + R; ++t) rows[0][t] = pad + (i * S + t) * gp.w + kPadBefore<K>;
+  const int64_t wo = gp.wo;
+  int64_t j = 0;
+  for (; j + 24 <= wo; j += 24) vectors_fixed<K, S, 1, 3, R, kInside>(rows, 1, wk, j, out);
+  for (; j + 16 <= wo; j += 16) vectors_fixed<K, S, 1, 2, R, kInside>(rows, 1, wk, j, out);
+  for (; j + 8 <= wo; j += 8) vectors_fixed<K, S, 1, 1, R, kInside>(rows, 1, wk, j, out);
+  if (j < wo) vectors_fixed<K, S, 1, 1, R, kInside>(rows, 1, wk, wo - 8, out);
+}
+
+using DepthwiseRowsFn = void (*)(const float*, const Dims&, const float*, int64_t,
+                                 float* const* const*);
+// The depthwise_rows_fixed kernel for `rows` output rows per pass (2 at stride 1, else 1), or
+// null where block_rows runs.
+DepthwiseRowsFn depthwise_kernel(const Dims& gp, int stride, int rows) {
+  if (gp.d != 1 || gp.kh != gp.kw || gp.wo < 8) return nullptr;
+  const int key = gp.kh * 100 + stride * 10 + rows;
+  switch (key) {
+    case 312:
+      return depthwise_rows_fixed<3, 1, 2>;
+    case 311:
+      return depthwise_rows_fixed<3, 1, 1>;
+    case 321:
+      return depthwise_rows_fixed<3, 2, 1>;
+    case 512:
+      return depthwise_rows_fixed<5, 1, 2>;
+    case 511:
+      return depthwise_rows_fixed<5, 1, 1>;
+    case 521:
+      return depthwise_rows_fixed<5, 2, 1>;
+    case 712:
+      return depthwise_rows_fixed<7, 1, 2>;
+    case 711:
+      return depthwise_rows_fixed<7, 1, 1>;
+    default:
+      return nullptr;
   }
 }
 
@@ -393,6 +473,8 @@ void depthwise_padded(ConstTensorView x, const Dims& g, int stride, const float*
   gp.w = std::max<int64_t>(g.pl + g.w, g.wo * stride + (g.kw - 1) * g.d + 1);
   const int64_t plane = gp.h * gp.w;
   const int64_t rows_per_pass = stride == 1 && g.d == 1 ? 2 : 1;  // see vectors()
+  const DepthwiseRowsFn fixed_pairs = depthwise_kernel(gp, stride, 2);
+  const DepthwiseRowsFn fixed_single = depthwise_kernel(gp, stride, 1);
   pool.reserve_scratch(plane);  // for every thread, before the call (thread_pool.h)
   pool.parallel_for_chunks(
       channels,
@@ -410,7 +492,10 @@ void depthwise_padded(ConstTensorView x, const Dims& g, int stride, const float*
             float* out_rows[2][kDirectBlock];
             float* const* out[2] = {out_rows[0], out_rows[1]};
             for (int q = 0; q < rows; ++q) out_rows[q][0] = y.data() + c * hw + (i + q) * g.wo;
-            if (stride == 2) {
+            const DepthwiseRowsFn fixed = rows == 2 ? fixed_pairs : fixed_single;
+            if (fixed != nullptr) {
+              fixed(pad, gp, wk, i, out);
+            } else if (stride == 2) {
               block_rows_n<2>(1, rows, pad, wk, gp, i, out);
             } else {
               block_rows_n<1>(1, rows, pad, wk, gp, i, out);
@@ -443,7 +528,9 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
   g.pl = p.pad_left;
   g.d = p.dilation;
   const int64_t cout = weight.dim(0), cout_g = cout / p.groups, taps = g.kh * g.kw;
-  if (g.cin_g == 1 && cout_g == 1) {
+  const BlockRowsFn fixed_rows = fixed_kernel(g, p);
+  // Depthwise convs without a fixed kernel run over a padded copy of each plane.
+  if (g.cin_g == 1 && cout_g == 1 && fixed_rows == nullptr) {
     depthwise_padded(x, g, p.stride_h, packed.data(), bias, epi, y, pool, residual);
     return;
   }
@@ -453,7 +540,6 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
   // input rows (stride 1, no dilation); see vectors().
   const int64_t rows_per_task = p.stride_h == 1 && g.d == 1 && cout_g <= 2 ? 2 : 1;
   const int64_t row_tasks = (g.ho + rows_per_task - 1) / rows_per_task;
-  const BlockRowsFn same_rows = same_kernel(g, p);
   // One task per (block, group of output rows); rows are independent and each sums its taps in the
   // same order whatever the grouping, so any split over threads gives the same result.
   pool.parallel_for(
@@ -473,8 +559,8 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
             for (int o = 0; o < nb; ++o)
               out_rows[q][o] = y.data() + (o_first + o) * hw + (i + q) * g.wo;
           }
-          if (same_rows != nullptr) {
-            same_rows(nb, rows, xg, wk, g, i, out);
+          if (fixed_rows != nullptr) {
+            fixed_rows(nb, rows, xg, wk, g, i, out);
           } else if (p.stride_h == 2) {
             block_rows_n<2>(nb, rows, xg, wk, g, i, out);
           } else {

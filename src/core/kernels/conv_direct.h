@@ -8,8 +8,8 @@
 // registers while all taps are summed, so each input vector is loaded once per block of four
 // output channels and each output value is stored once. Depthwise convs run one channel per task
 // over a zero-padded copy of the channel's plane (no border columns left to special-case).
-// "Same"-size 1×1, 2×2 and 3×3 convs with at most 16 input channels (the FDD's, the stem's 2×2)
-// run a variant with the kernel size fixed at compile time.
+// The model's shapes (the FDD's convs, the stem's 2×2, the 3×3 stride-2 downsampling and the
+// 5×5 and 7×7 depthwise convs) run variants with the kernel size and stride fixed at compile time.
 #pragma once
 
 #include <cstdint>
