@@ -96,17 +96,19 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       // edge vectors only (16), an overlapping inside tail (17, 25, 41), 24 + 8 inside (48),
       // every block remainder, row pairs with odd heights, 16 input channels (its limit) and 17
       // (the generic kernel), the stem's 2×2 with its right/bottom padding.
-      {2, 2, 3, 1, 1, 1, 7, 16, 1, 1, 1, 1, Act::kReLU},   // left + right edge vectors
-      {4, 4, 3, 1, 1, 1, 5, 17, 1, 1, 1, 1, Act::kNone},   // 8 + overlapping tail + 8
-      {8, 8, 3, 1, 1, 1, 6, 48, 1, 1, 1, 1, Act::kReLU},   // 8 + 24 + 8 + 8
-      {3, 5, 3, 1, 1, 1, 9, 41, 1, 1, 1, 1, Act::kSiLU},   // 5 = 4 + 1, odd height
-      {8, 3, 3, 1, 1, 1, 4, 25, 1, 1, 1, 1, Act::kNone},   // fe.5-like 8 -> 3
-      {16, 4, 3, 1, 1, 1, 5, 33, 1, 1, 1, 1, Act::kReLU},  // 16 input channels
-      {14, 2, 1, 1, 1, 1, 5, 37, 0, 0, 0, 0, Act::kNone},  // 1x1, row pairs, odd height
-      {5, 7, 1, 1, 1, 1, 3, 16, 0, 0, 0, 0, Act::kReLU},   // 1x1, 7 = 4 + 3
-      {17, 2, 1, 1, 1, 1, 4, 20, 0, 0, 0, 0, Act::kNone},  // 17 inputs: generic kernel
-      {16, 8, 2, 1, 1, 1, 7, 19, 0, 0, 1, 1, Act::kReLU},  // stem2a-like 2x2
-      {6, 2, 2, 1, 1, 1, 5, 40, 0, 0, 1, 1, Act::kNone},   // 2x2, row pairs
+      {2, 2, 3, 1, 1, 1, 7, 16, 1, 1, 1, 1, Act::kReLU},    // left + right edge vectors
+      {4, 4, 3, 1, 1, 1, 5, 17, 1, 1, 1, 1, Act::kNone},    // 8 + overlapping tail + 8
+      {8, 8, 3, 1, 1, 1, 6, 48, 1, 1, 1, 1, Act::kReLU},    // 8 + 24 + 8 + 8
+      {3, 5, 3, 1, 1, 1, 9, 41, 1, 1, 1, 1, Act::kSiLU},    // 5 = 4 + 1, odd height
+      {8, 3, 3, 1, 1, 1, 4, 25, 1, 1, 1, 1, Act::kNone},    // fe.5-like 8 -> 3
+      {16, 4, 3, 1, 1, 1, 5, 33, 1, 1, 1, 1, Act::kReLU},   // 16 input channels
+      {14, 2, 1, 1, 1, 1, 5, 37, 0, 0, 0, 0, Act::kNone},   // 1x1, row pairs, odd height
+      {5, 7, 1, 1, 1, 1, 3, 16, 0, 0, 0, 0, Act::kReLU},    // 1x1, 7 = 4 + 3
+      {17, 2, 1, 1, 1, 1, 4, 20, 0, 0, 0, 0, Act::kNone},   // 17 inputs: generic kernel
+      {16, 8, 2, 1, 1, 1, 7, 19, 0, 0, 1, 1, Act::kReLU},   // stem2a-like 2x2
+      {6, 2, 2, 1, 1, 1, 5, 40, 0, 0, 1, 1, Act::kNone},    // 2x2, row pairs
+      {16, 16, 3, 1, 1, 1, 6, 40, 1, 1, 1, 1, Act::kReLU},  // stage-0-like: direct, not im2col
+      {8, 16, 2, 1, 1, 1, 5, 27, 0, 0, 1, 1, Act::kNone},   // stem2b-like: direct, not im2col
       // The fixed kernel's 3×3 stride-2 halving convs (even width, at least 16 output columns):
       // left + right edge vectors (32), 8 + tail + 8 (40), 24 inside (80), odd heights, 16
       // inputs, depthwise (no padded copy), and an odd width (the generic kernel).
@@ -192,6 +194,33 @@ TEST(Conv2d, ForwardAddEqualsForwardThenAdd) {
       Tensor wrong(Shape{c.cout, 1, 1});
       EXPECT_THROW(conv.forward_add(x, wrong, y, pool), jfd3::Error) << describe(c);
     }
+  }
+}
+
+// Which algorithm Conv2d picks for k×k convs with 16 outputs or fewer: the direct kernel where it
+// has a fixed-size variant at stride 1 (faster than im2col there, conv.cpp), im2col otherwise.
+TEST(Conv2d, SmallStrideOneConvsWithAFixedKernelRunDirect) {
+  const struct {
+    int cin, cout, k, stride, h, w, pad_before, pad_after;
+    Conv2d::Algo algo;
+  } cases[] = {
+      {16, 16, 3, 1, 40, 60, 1, 1, Conv2d::Algo::kDirect},      // the backbone's stage 0
+      {8, 16, 2, 1, 40, 60, 0, 1, Conv2d::Algo::kDirect},       // the stem's 2×2
+      {16, 32, 3, 1, 40, 60, 1, 1, Conv2d::Algo::kIm2colGemm},  // more than 16 outputs
+      {3, 16, 3, 2, 40, 60, 1, 1, Conv2d::Algo::kIm2colGemm},   // stride 2
+      {16, 16, 3, 1, 40, 12, 1, 1, Conv2d::Algo::kIm2colGemm},  // narrower than 16 columns
+      {17, 16, 3, 1, 40, 60, 1, 1, Conv2d::Algo::kIm2colGemm},  // more than 16 inputs
+  };
+  std::mt19937 rng(5);
+  for (const auto& c : cases) {
+    ConvWeights w;
+    w.weight = random_tensor(Shape{c.cout, c.cin, c.k, c.k}, rng);
+    w.bias = random_tensor(Shape{c.cout}, rng);
+    Conv2dParams p = Conv2dParams::same(c.pad_before, c.stride);
+    p.pad_bottom = p.pad_right = c.pad_after;
+    Conv2d conv(w, p, Epilogue{});
+    conv.prepare(Shape{c.cin, c.h, c.w});
+    EXPECT_EQ(conv.algo(), c.algo) << c.cin << "->" << c.cout << " k=" << c.k << " w=" << c.w;
   }
 }
 

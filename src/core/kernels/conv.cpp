@@ -25,6 +25,11 @@ constexpr int64_t kGemmMinChannels1x1 = 8;
 // 2.3 ms direct and 1.0 ms as a GEMM, its 8→16 2×2 1.08 and 0.85 ms (2 threads, 512×640); the
 // 8-channel convs (the UNet's, the stem's 16→8) gain little or lose, and stay direct.
 constexpr int64_t kGemmMinOutChannels = 16;
+// ... except stride-1 convs the direct kernel has a fixed-size variant for (conv_direct.h), up to
+// this many outputs: the backbone's first three 16→16 3×3 convs ran 1.20–1.26× faster direct
+// than as im2col + GEMM, the stem's 8→16 2×2 1.08–1.14× (best of 100 calls, 128×160 and
+// 256×320); with 32 or 64 outputs, or at stride 2 (the stem's 3→16), the GEMM stays ahead.
+constexpr int64_t kFixedDirectMaxOutChannels = 16;
 // The GEMM paths' pieces of the pool are whole multiples of this many output columns: four of
 // the micro-kernel's 24-column panels, so that no piece but the map's last ends in a part panel.
 constexpr int64_t kColumnGrain = 4 * detail::kGemmCols;
@@ -221,8 +226,10 @@ void Conv2d::prepare(const Shape& in) {
   if (p_.groups == g.cin && p_.groups == g.cout) {
     algo_ = Algo::kDepthwise;
   } else if (g.kh * g.kw > 1
-                 ? cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel &&
-                       g.cout / p_.groups < kGemmMinOutChannels
+                 ? (cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel &&
+                    g.cout / p_.groups < kGemmMinOutChannels) ||
+                       (p_.stride_h == 1 && g.cout / p_.groups <= kFixedDirectMaxOutChannels &&
+                        detail::has_fixed_kernel(in, weight_shape_, output_shape(in), p_))
                  : std::min(cin_g, g.cout / p_.groups) < kGemmMinChannels1x1) {
     algo_ = Algo::kDirect;
   } else if (g.kh == 1 && g.kw == 1 && p_.stride_h == 1 && p_.stride_w == 1 && p_.groups == 1 &&

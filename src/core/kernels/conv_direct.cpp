@@ -513,20 +513,33 @@ void depthwise_padded(ConstTensorView x, const Dims& g, int stride, const float*
 
 }  // namespace
 
-void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed, const float* bias,
-                   const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool,
-                   const float* residual) {
+namespace {
+
+Dims dims(const Shape& x, const Shape& weight, const Shape& y, const Conv2dParams& p) {
   Dims g;
-  g.cin_g = weight.dim(1);
-  g.h = x.dim(1);
-  g.w = x.dim(2);
-  g.kh = weight.dim(2);
-  g.kw = weight.dim(3);
-  g.ho = y.dim(1);
-  g.wo = y.dim(2);
+  g.cin_g = weight[1];
+  g.h = x[1];
+  g.w = x[2];
+  g.kh = weight[2];
+  g.kw = weight[3];
+  g.ho = y[1];
+  g.wo = y[2];
   g.pt = p.pad_top;
   g.pl = p.pad_left;
   g.d = p.dilation;
+  return g;
+}
+
+}  // namespace
+
+bool has_fixed_kernel(const Shape& x, const Shape& weight, const Shape& y, const Conv2dParams& p) {
+  return supports_direct(p) && fixed_kernel(dims(x, weight, y, p), p) != nullptr;
+}
+
+void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed, const float* bias,
+                   const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool,
+                   const float* residual) {
+  const Dims g = dims(x.shape(), weight.shape(), y.shape(), p);
   const int64_t cout = weight.dim(0), cout_g = cout / p.groups, taps = g.kh * g.kw;
   const BlockRowsFn fixed_rows = fixed_kernel(g, p);
   // Depthwise convs without a fixed kernel run over a padded copy of each plane.

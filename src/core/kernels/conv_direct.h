@@ -53,5 +53,10 @@ void conv2d_direct(ConstTensorView x, const Tensor& weight, const Tensor& packed
                    const Conv2dParams& p, const Epilogue& epi, TensorView y, ThreadPool& pool,
                    const float* residual = nullptr);
 
+// Whether conv2d_direct runs one of its fixed-size kernels for this conv (x [Cin, H, W], weight
+// [Cout, Cin/g, kh, kw], y [Cout, Ho, Wo]): Conv2d gives it such convs up to 16 output channels,
+// which would otherwise take im2col.
+bool has_fixed_kernel(const Shape& x, const Shape& weight, const Shape& y, const Conv2dParams& p);
+
 }  // namespace detail
 }  // namespace jfd3
