@@ -33,8 +33,10 @@ TEST(MultiheadAttention, MatchesReferenceOverSweptShapes) {
     int64_t tokens, d;
     int heads;
   };
-  const Case cases[] = {{1, 16, 2},   {5, 16, 1},   {17, 32, 4},  {33, 128, 8},
-                        {20, 128, 8}, {100, 64, 8}, {300, 128, 8}};
+  // Head widths 8, 16, 32 and 48 (one, two and three of the token GEMM's 16-wide panels, one
+  // part-filled), token counts off its 6-row blocks and 16-key panels.
+  const Case cases[] = {{1, 16, 2},   {5, 16, 1},    {17, 32, 4}, {33, 128, 8}, {20, 128, 8},
+                        {100, 64, 8}, {300, 128, 8}, {26, 64, 2}, {13, 96, 2}};
   std::mt19937 rng(7767517);
   for (const Case& c : cases) {
     MhaWeights w;

@@ -56,6 +56,9 @@ class MultiheadAttention {
   mutable Tensor v_;       // [T, d]
   mutable Tensor o_;       // [T, d]   concatenated head outputs
   mutable Tensor scores_;  // [T, T]   one row per query, reused across heads
+  mutable Tensor keys_;    // [heads, ·]  each head's keys in the token GEMM's panels
+  mutable Tensor values_;  // [heads, ·]  each head's values, likewise
+  Tensor zeros_;           // [max(T, d/heads)]  the GEMMs' bias
 };
 
 }  // namespace jfd3

@@ -5,19 +5,15 @@
 #include <cmath>
 #include <vector>
 
+#include "gemm_f32.h"
 #include "jfd3/error.h"
 #include "jfd3/kernels/neighborhood_attention.h"
 
 namespace jfd3 {
 namespace {
 
-using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using ConstStrided = Eigen::Map<const RowMatrix, 0, Eigen::OuterStride<>>;
-using Strided = Eigen::Map<RowMatrix, 0, Eigen::OuterStride<>>;
-
-// Query rows per GEMM block: enough to amortise a GEMM call per head, few enough to balance threads
-// and to keep Eigen's packing buffers on the stack.
-constexpr int64_t kRowsPerTask = 16;
+// Query rows per task: two of the token-form GEMM's 6-row blocks, few enough to balance threads.
+constexpr int64_t kRowsPerTask = 2 * detail::kTokenRows;
 
 // In-place soft-max of one row (exp_inplace: the polynomial exp of the neighbourhood attention).
 inline void softmax_row(float* s, int64_t n) {
@@ -124,6 +120,11 @@ void MultiheadAttention::prepare(int64_t tokens) {
   v_.reshape(Shape{tokens, d});
   o_.reshape(Shape{tokens, d});
   scores_.reshape(Shape{tokens, tokens});
+  const int64_t hd = w_.head_dim();
+  keys_.reshape(Shape{w_.heads, detail::packed_transposed_floats(tokens, hd)});
+  values_.reshape(Shape{w_.heads, detail::packed_transposed_floats(hd, tokens)});
+  zeros_.reshape(Shape{std::max(tokens, hd)});
+  std::fill(zeros_.data(), zeros_.data() + zeros_.numel(), 0.0f);
 }
 
 void MultiheadAttention::forward(ConstTensorView x, ConstTensorView pos, TensorView y,
@@ -144,21 +145,30 @@ void MultiheadAttention::forward(ConstTensorView x, ConstTensorView pos, TensorV
   linear(qk_in, w_.qk, Act::kNone, qk_.view(), pool);
   linear(x, w_.v, Act::kNone, v_.view(), pool);
 
-  // Blocks of kRowsPerTask query rows; a block's GEMMs pack at most 16·T floats, which stays on
-  // Eigen's stack path (no heap allocation) up to T = 2048.
+  // Each head's keys and values packed once for the token-form GEMM (its column side): scores
+  // S = Q·Kᵀ have the keys as outputs, O = S·V the head's channels. Eigen's GEMM here repacked
+  // them for every block of query rows (the whole attention, 300 tokens, d = 128, 8 heads: 1.70
+  // → 1.61 ms at 1 thread, 0.92 → 0.86 ms at 2, best of 300 calls, builds alternated).
+  const int64_t key_floats = keys_.dim(1), value_floats = values_.dim(1);
+  pool.parallel_for(w_.heads, [&](int64_t h0, int64_t h1) {
+    for (int64_t h = h0; h < h1; ++h) {
+      detail::pack_f32_transposed_to(qk_.data() + d + h * hd, 2 * d, 1, t, hd,
+                                     keys_.data() + h * key_floats);
+      detail::pack_f32_transposed_to(v_.data() + h * hd, 1, d, hd, t,
+                                     values_.data() + h * value_floats);
+    }
+  });
   const int64_t blocks = (t + kRowsPerTask - 1) / kRowsPerTask;
   pool.parallel_for(blocks, [&](int64_t b0, int64_t b1) {
     for (int64_t b = b0; b < b1; ++b) {
       const int64_t r0 = b * kRowsPerTask, n = std::min(t, r0 + kRowsPerTask) - r0;
-      Strided S(scores_.data() + r0 * t, n, t, Eigen::OuterStride<>(t));
+      float* s = scores_.data() + r0 * t;
       for (int h = 0; h < w_.heads; ++h) {
-        ConstStrided Q(qk_.data() + r0 * 2 * d + h * hd, n, hd, Eigen::OuterStride<>(2 * d));
-        ConstStrided K(qk_.data() + d + h * hd, t, hd, Eigen::OuterStride<>(2 * d));
-        ConstStrided V(v_.data() + h * hd, t, hd, Eigen::OuterStride<>(d));
-        Strided O(o_.data() + r0 * d + h * hd, n, hd, Eigen::OuterStride<>(d));
-        S.noalias() = Q * K.transpose();
-        for (int64_t i = 0; i < n; ++i) softmax_row(&S(i, 0), t);
-        O.noalias() = S * V;
+        detail::gemm_f32_rows(keys_.data() + h * key_floats, t, hd,
+                              qk_.data() + r0 * 2 * d + h * hd, 2 * d, n, zeros_.data(), s, t);
+        for (int64_t i = 0; i < n; ++i) softmax_row(s + i * t, t);
+        detail::gemm_f32_rows(values_.data() + h * value_floats, hd, t, s, t, n, zeros_.data(),
+                              o_.data() + r0 * d + h * hd, d);
       }
     }
   });

@@ -152,22 +152,43 @@ void unpack_f32_transposed(const F32Matrix& wt, float* w) {
   }
 }
 
-void gemm_f32_rows(const F32Matrix& wt, const float* x, int64_t tokens, const float* bias, float* y,
-                   int64_t y_stride) {
-  const int64_t k = wt.depth, n = wt.rows;
+int64_t packed_transposed_floats(int64_t n, int64_t k) { return round_up(n, kTokenCols) * k; }
+
+void pack_f32_transposed_to(const float* w, int64_t o_stride, int64_t i_stride, int64_t n,
+                            int64_t k, float* packed) {
+  const int64_t panels = round_up(n, kTokenCols) / kTokenCols;
+  for (int64_t p = 0; p < panels; ++p) {
+    const int64_t o0 = p * kTokenCols, cols = std::min(kTokenCols, n - o0);
+    for (int64_t i = 0; i < k; ++i) {
+      float* dst = packed + (p * k + i) * kTokenCols;
+      for (int64_t c = 0; c < cols; ++c) dst[c] = w[(o0 + c) * o_stride + i * i_stride];
+      for (int64_t c = cols; c < kTokenCols; ++c) dst[c] = 0.0f;
+    }
+  }
+}
+
+void gemm_f32_rows(const float* packed, int64_t n, int64_t k, const float* x, int64_t x_stride,
+                   int64_t tokens, const float* bias, float* y, int64_t y_stride) {
   // Panels outside, token blocks inside: a panel (k · 64 bytes) stays in L1 while the block's
   // rows stream past it.
   for (int64_t j0 = 0; j0 < n; j0 += kTokenCols) {
-    const float* panel = wt.packed.data() + j0 * k;
+    const float* panel = packed + j0 * k;
     const int64_t cols = std::min(kTokenCols, n - j0);
     for (int64_t t0 = 0; t0 < tokens; t0 += kTokenRows) {
       const int64_t rows = std::min(kTokenRows, tokens - t0);
       TokenRows a;
-      for (int r = 0; r < kTokenRows; ++r) a.row[r] = x + (t0 + std::min<int64_t>(r, rows - 1)) * k;
+      for (int r = 0; r < kTokenRows; ++r) {
+        a.row[r] = x + (t0 + std::min<int64_t>(r, rows - 1)) * x_stride;
+      }
       micro_kernel<kTokenRows, kTokenCols, TokenRows, true>(
           a, panel, k, bias + j0, rows, cols, y + t0 * y_stride + j0, y_stride, GemmOutput{});
     }
   }
+}
+
+void gemm_f32_rows(const F32Matrix& wt, const float* x, int64_t tokens, const float* bias, float* y,
+                   int64_t y_stride) {
+  gemm_f32_rows(wt.packed.data(), wt.rows, wt.depth, x, wt.depth, tokens, bias, y, y_stride);
 }
 
 }  // namespace detail

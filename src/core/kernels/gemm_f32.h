@@ -79,5 +79,15 @@ void unpack_f32_transposed(const F32Matrix& wt, float* w);
 void gemm_f32_rows(const F32Matrix& wt, const float* x, int64_t tokens, const float* bias, float* y,
                    int64_t y_stride);
 
+// The same product on a token-form packing made per call into caller storage (the attention's
+// keys and values, packed once per head and call): W [n, k], W[o, i] at w[o·o_stride +
+// i·i_stride], into `packed` (packed_transposed_floats(n, k) floats, zero past n); then
+// Y = X · Wᵀ + bias with X's rows x_stride apart and bias n floats.
+int64_t packed_transposed_floats(int64_t n, int64_t k);
+void pack_f32_transposed_to(const float* w, int64_t o_stride, int64_t i_stride, int64_t n,
+                            int64_t k, float* packed);
+void gemm_f32_rows(const float* packed, int64_t n, int64_t k, const float* x, int64_t x_stride,
+                   int64_t tokens, const float* bias, float* y, int64_t y_stride);
+
 }  // namespace detail
 }  // namespace jfd3
