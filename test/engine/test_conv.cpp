@@ -123,6 +123,13 @@ TEST(Conv2d, MatchesReferenceOverSweptShapes) {
       {20, 20, 3, 3, 1, 1, 13, 17, 1, 1, 1, 1, Act::kNone},  // stride 3
       // im2col with several column tiles per thread (k = 144: 432 columns a tile).
       {16, 24, 3, 1, 1, 1, 40, 60, 1, 1, 1, 1, Act::kReLU},
+      // im2col on output widths a multiple of 8 (whole vectors per row): a part panel at the end,
+      // stride 2, dilation, asymmetric padding, several tiles per thread.
+      {24, 20, 3, 1, 1, 1, 7, 40, 1, 1, 1, 1, Act::kReLU},   // 280 columns: 11 panels + 16
+      {32, 16, 3, 2, 1, 1, 12, 48, 1, 1, 1, 1, Act::kNone},  // stride 2, wo = 24
+      {20, 24, 3, 1, 2, 1, 10, 16, 2, 2, 2, 2, Act::kSiLU},  // dilated 2, wo = 16
+      {17, 18, 3, 2, 1, 1, 15, 32, 0, 1, 2, 1, Act::kReLU},  // stride 2, asymmetric, wo = 16
+      {16, 24, 3, 1, 1, 1, 40, 64, 1, 1, 1, 1, Act::kNone},  // k = 144: several tiles
       // The float32 GEMM's blocks of 4 rows × 24 columns: rows 4 + 2 and 8 + 3, columns one
       // whole panel and two panels + 1, and a 1×1 with several tiles (k = 64: 1008 columns).
       {8, 6, 1, 1, 1, 1, 4, 6, 0, 0, 0, 0, Act::kSiLU},
