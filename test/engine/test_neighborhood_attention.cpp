@@ -1,6 +1,6 @@
 // Neighbourhood attention (spec §2.0): window starts shifted inwards at the borders, the RPB
 // gather, one-hot probes of both against the formula written out by hand, and the fast row
-// kernel against the reference loop on non-square maps smaller than 20×20 (all borders).
+// kernel (FSGM's affine logits) against the reference loop, borders and interior blocks.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -106,54 +106,43 @@ TEST(NeighborhoodAttention, ExpInplace) {
   EXPECT_EQ(y.back(), 1.0f);
 }
 
-struct Case {
-  int k;
-  int64_t g, d, h, w;
-};
-
-TEST(NeighborhoodAttention, FastMatchesReference) {
-  // Maps under 20×20 (every window touches a border), then wider rows whose interior takes the
-  // register-block path (16 columns; exactly one block, and blocks with an overlapping tail).
-  const Case cases[] = {{5, 4, 2, 9, 13}, {7, 4, 2, 13, 19}, {7, 4, 2, 7, 7},   {5, 2, 3, 5, 11},
-                        {3, 3, 1, 8, 4},  {7, 1, 2, 19, 8},  {5, 4, 2, 16, 12}, {1, 2, 2, 3, 4},
-                        {3, 1, 1, 3, 18}, {5, 2, 2, 6, 23},  {7, 4, 2, 9, 40},  {7, 2, 1, 8, 57}};
-  std::mt19937 rng(7767517);
-  for (const Case& c : cases) {
-    const int64_t kk = c.k * c.k, span = 2 * c.k - 1;
-    const Tensor logits = random_tensor(Shape{c.g, c.h, c.w, kk}, rng, 2.0f);  // NATTEN layout
-    const Tensor rpb = random_tensor(Shape{c.g, span, span}, rng);
-    const Tensor value = random_tensor(Shape{c.g * c.d, c.h, c.w}, rng);
+// The fused form with FSGM's affine logits (base + u0·c0 + u1·c1 per tap) against the
+// reference fed the same logits: K = 5 and 7, rows with no interior block (every column through
+// the per-column path), exactly one block, blocks with an overlapping tail, wide logits.
+TEST(NeighborhoodAttention, AffineLogitsMatchReference) {
+  const struct {
+    int k;
+    int64_t h, w;
+    float scale;
+  } cases[] = {{5, 9, 13, 1.0f},  {7, 13, 19, 1.0f}, {7, 8, 22, 2.0f},
+               {5, 10, 40, 1.0f}, {7, 11, 57, 3.0f}, {5, 6, 160, 1.0f}};
+  std::mt19937 rng(20261218);
+  for (const auto& c : cases) {
+    const int64_t kk = c.k * c.k, span = 2 * c.k - 1, hw = c.h * c.w;
+    const Tensor u = random_tensor(Shape{2, c.h, c.w}, rng, c.scale);
+    const Tensor coef = random_tensor(Shape{3, kk}, rng, c.scale);  // base, c0, c1
+    const Tensor rpb = random_tensor(Shape{1, span, span}, rng);
+    const Tensor value = random_tensor(Shape{2, c.h, c.w}, rng);
+    Tensor logits(Shape{1, c.h, c.w, kk});  // NATTEN layout, for the reference
+    for (int64_t n = 0; n < hw; ++n) {
+      for (int64_t t = 0; t < kk; ++t) {
+        logits[n * kk + t] = coef[t] + u[n] * coef[kk + t] + u[hw + n] * coef[2 * kk + t];
+      }
+    }
     Tensor ref(value.shape());
     na2d_ref(logits, rpb, value, c.k, ref.view());
     NaWindows win;
     win.prepare(c.k, c.h, c.w);
-    for (int threads : {1, 3}) {
-      ThreadPool pool(threads);
-      Tensor tap_major(Shape{c.g, kk, c.h, c.w});  // [G, K·K, H, W]
-      for (int64_t g = 0; g < c.g; ++g) {
-        for (int64_t n = 0; n < c.h * c.w; ++n) {
-          for (int64_t t = 0; t < kk; ++t) {
-            tap_major[(g * kk + t) * c.h * c.w + n] = logits[(g * c.h * c.w + n) * kk + t];
-          }
-        }
-      }
-      Tensor out(value.shape());
-      out.fill(NAN);
-      na2d(win, tap_major.view(), rpb, value, out.view(), pool);
-      for (int64_t i = 0; i < out.numel(); ++i) {
-        ASSERT_NEAR(out[i], ref[i], 1e-5f)
-            << "K=" << c.k << " G=" << c.g << " D=" << c.d << " hw=" << c.h << "x" << c.w
-            << " threads=" << threads << " at channel " << i / (c.h * c.w) << " pixel "
-            << (i % (c.h * c.w)) / c.w << "," << i % c.w;
-      }
-      // The probabilities left in the logits buffer sum to one per query.
-      for (int64_t g = 0; g < c.g; ++g) {
-        for (int64_t n = 0; n < c.h * c.w; ++n) {
-          double s = 0.0;
-          for (int64_t t = 0; t < kk; ++t) s += tap_major[(g * kk + t) * c.h * c.w + n];
-          ASSERT_NEAR(s, 1.0, 1e-5) << "K=" << c.k << " query " << n;
-        }
-      }
+    Tensor out(value.shape());
+    out.fill(NAN);
+    for (int64_t i = 0; i < c.h; ++i) {
+      na2d_row_affine(win, rpb.data(), i, u.data() + i * c.w, u.data() + hw + i * c.w, coef.data(),
+                      coef.data() + kk, coef.data() + 2 * kk, value.data(), out.data());
+    }
+    for (int64_t i = 0; i < out.numel(); ++i) {
+      ASSERT_NEAR(out[i], ref[i], 1e-5f)
+          << "K=" << c.k << " hw=" << c.h << "x" << c.w << " at channel " << i / hw << " pixel "
+          << (i % hw) / c.w << "," << i % c.w;
     }
   }
 }

@@ -9,18 +9,16 @@
 //   out[g·D + d, i, j] = Σ_t p[g, i, j, t] · value[g·D + d, si + a, sj + b]
 //
 // Values and outputs are [G·D, H, W] maps (group g owns D consecutive channels). The fast path
-// works on one query row at a time with tap-major logits (logits[t·stride + j]), so the bias,
-// soft-max and the weighted sum all run along contiguous query columns; in the interior sj = j −
-// NS, so each tap reads a contiguous value row too. The bias of query (i, j) is the K×K block of
-// rpb whose top-left is (K−1 + si − i, K−1 + sj − j): the per-size tables are just the window
-// starts.
+// (FSGM's, na2d_row_affine) works on one query row at a time along contiguous query columns; in
+// the interior sj = j − NS, so each tap reads a contiguous value row too. The bias of query
+// (i, j) is the K×K block of rpb whose top-left is (K−1 + si − i, K−1 + sj − j): the per-size
+// tables are just the window starts.
 #pragma once
 
 #include <cstdint>
 #include <vector>
 
 #include "jfd3/tensor.h"
-#include "jfd3/thread_pool.h"
 
 namespace jfd3 {
 
@@ -41,19 +39,20 @@ struct NaWindows {
 void na2d_ref(ConstTensorView logits, ConstTensorView rpb, ConstTensorView value, int kernel_size,
               TensorView out);
 
-// Fast path for query row i of one group. logits: K·K taps of this row, tap t at
-// logits + t·tap_stride, columns contiguous; overwritten with the probabilities. rpb: this group's
-// [2K−1, 2K−1] table. value, out: this group's D planes of H·W floats; row i of each out plane is
-// written. No allocation.
-void na2d_row(const NaWindows& win, const float* rpb, int64_t i, float* logits, int64_t tap_stride,
-              const float* value, int64_t d, float* out);
-
-// A whole map with the fast path, split over (group, row). logits [G, K·K, H, W] (tap-major;
-// consumed), rpb [G, 2K−1, 2K−1], value [G·D, H, W], out preshaped [G·D, H, W]. For tests and
-// small maps: its tap stride H·W is often a multiple of 4 KiB, which makes the K·K tap rows of
-// one query row share L1 sets (2× slower); FSGM gives na2d_row a [K·K, W] scratch per row.
-void na2d(const NaWindows& win, TensorView logits, ConstTensorView rpb, ConstTensorView value,
-          TensorView out, ThreadPool& pool);
+// The fast path, for logits affine in two values per query as FSGM's factored weight_proj makes
+// them: logit[t, j] = base[t] + u0[j]·c0[t] + u1[j]·c1[t] (then the bias), query row i of one
+// group, D = 2 value channels. u0, u1: the row's W values; base, c0, c1: K·K values per tap;
+// rpb: this group's [2K−1, 2K−1] table; value, out: the group's 2 planes of H·W floats (row i of
+// out written). K ≤ 7; no allocation. The logits never exist as a [K·K, W] map: each block of 16
+// interior columns keeps them in a K·K × 16 stack buffer, its soft-max and weighted sums in
+// registers, and divides by Σ once at the end (na2d_ref divides the probabilities: the results
+// agree to float rounding); border columns, with their own window starts and bias, go one at a
+// time. The version it replaced made that map, then ran the bias, soft-max and weighted sum over
+// it: stem + FSGM were 1.20× slower at 1 thread, 1.12× at 2 (512×640).
+constexpr int kMaxNaTaps = 49;  // K·K for K ≤ 7
+void na2d_row_affine(const NaWindows& win, const float* rpb, int64_t i, const float* u0,
+                     const float* u1, const float* base, const float* c0, const float* c1,
+                     const float* value, float* out);
 
 // exp(x) in place, x clamped to [−87, 88]: the vectorisable exp of the soft-max above (≤ 1e-7
 // relative error), also used by FSGM's sigmoid gates.

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "jfd3/error.h"
+#include "vec8.h"
 
 namespace jfd3 {
 namespace {
@@ -40,6 +41,28 @@ void exp_range(float* v, int64_t n) {
     std::memcpy(&scale, &e, sizeof scale);
     v[j] = p * scale;
   }
+}
+
+// exp_range's formula on eight lanes, for x in [−87, 0] (a soft-max's shifted logits).
+inline detail::V8 exp8(detail::V8 x) {
+  typedef int32_t I8 __attribute__((vector_size(32)));
+  const detail::V8 t = x * 1.44269504088896341f + 12582912.0f;
+  const detail::V8 nf = t - 12582912.0f;
+  detail::V8 r = x - nf * 0.693359375f;
+  r = r + nf * 2.12194440e-4f;
+  detail::V8 p = detail::V8{} + 1.9875691500e-4f;
+  p = p * r + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  p = p * r * r + r + 1.0f;
+  I8 bits;
+  std::memcpy(&bits, &t, sizeof bits);
+  const I8 e = (bits - 0x4B400000 + 127) << 23;
+  detail::V8 scale;
+  std::memcpy(&scale, &e, sizeof scale);
+  return p * scale;
 }
 
 }  // namespace
@@ -106,112 +129,96 @@ void na2d_ref(ConstTensorView logits, ConstTensorView rpb, ConstTensorView value
   }
 }
 
-// Columns per register block of the weighted sum (two AVX registers).
-constexpr int64_t kBlock = 16;
-
-void na2d_row(const NaWindows& win, const float* rpb, int64_t i, float* logits, int64_t tap_stride,
-              const float* value, int64_t d, float* out) {
+void na2d_row_affine(const NaWindows& win, const float* rpb, int64_t i, const float* u0,
+                     const float* u1, const float* base, const float* c0, const float* c1,
+                     const float* value, float* out) {
+  using detail::load8;
+  using detail::store8;
+  using detail::V8;
   const int k = win.kernel_size, ns = (k - 1) / 2, span = 2 * k - 1;
-  const int64_t h = win.height, w = win.width, kk = k * k;
+  const int64_t h = win.height, w = win.width, kk = k * k, hw = h * w;
   const int64_t si = win.row_start[i], j0 = win.interior_begin, j1 = win.interior_end;
   const int32_t* sj = win.col_start.data();
+  const float* v0 = value;
+  const float* v1 = value + hw;
+  float* o0 = out + i * w;
+  float* o1 = out + hw + i * w;
+  const float* rrow = rpb + (k - 1 + si - i) * span;  // kernel row a at rrow + a·span
 
-  // Relative position bias: interior columns share one value per tap.
-  for (int a = 0; a < k; ++a) {
-    const float* rrow = rpb + (k - 1 + si + a - i) * span;
-    for (int b = 0; b < k; ++b) {
-      float* l = logits + (a * k + b) * tap_stride;
-      for (int64_t j = 0; j < j0; ++j) l[j] += rrow[k - 1 + sj[j] - j + b];
-      const float bias = rrow[ns + b];
-      for (int64_t j = j0; j < j1; ++j) l[j] += bias;
-      for (int64_t j = j1; j < w; ++j) l[j] += rrow[k - 1 + sj[j] - j + b];
+  // A column the interior blocks do not cover: its window start and bias per column.
+  auto column = [&](int64_t c) {
+    float l[kMaxNaTaps];
+    float mx = -INFINITY;
+    for (int a = 0; a < k; ++a) {
+      for (int b = 0; b < k; ++b) {
+        const int t = a * k + b;
+        l[t] = base[t] + u0[c] * c0[t] + u1[c] * c1[t] + rrow[a * span + k - 1 + sj[c] - c + b];
+        mx = std::max(mx, l[t]);
+      }
     }
-  }
+    for (int t = 0; t < kk; ++t) l[t] = std::max(l[t] - mx, -87.0f);
+    exp_range(l, kk);
+    float sum = 0.0f, acc0 = 0.0f, acc1 = 0.0f;
+    for (int a = 0; a < k; ++a) {
+      const int64_t at = (si + a) * w + sj[c];
+      for (int b = 0; b < k; ++b) {
+        const float e = l[a * k + b];
+        sum += e;
+        acc0 += e * v0[at + b];
+        acc1 += e * v1[at + b];
+      }
+    }
+    o0[c] = acc0 / sum;
+    o1[c] = acc1 / sum;
+  };
 
-  // Soft-max over the taps of each column, columns in chunks so max and sum stay on the stack.
-  constexpr int64_t kChunk = 64;
-  for (int64_t c0 = 0; c0 < w; c0 += kChunk) {
-    const int64_t n = std::min(kChunk, w - c0);
-    alignas(64) float mx_buf[kChunk];
-    alignas(64) float sum_buf[kChunk];
-    alignas(64) float e_buf[kChunk];
-    Eigen::Map<Array> mx(mx_buf, n), sum(sum_buf, n), e(e_buf, n);
-    mx = Eigen::Map<const Array>(logits + c0, n);
-    for (int64_t t = 1; t < kk; ++t) {
-      mx = mx.max(Eigen::Map<const Array>(logits + t * tap_stride + c0, n));
+  // Interior columns in blocks of 16 (the last overlapping its neighbour: the same sums again).
+  // Their bias is one value per tap, folded into the logits' constant part.
+  if (j1 - j0 >= 16) {
+    float cst[kMaxNaTaps];
+    for (int a = 0; a < k; ++a) {
+      for (int b = 0; b < k; ++b) cst[a * k + b] = base[a * k + b] + rrow[a * span + ns + b];
     }
-    sum.setZero();
-    for (int64_t t = 0; t < kk; ++t) {
-      Eigen::Map<Array> l(logits + t * tap_stride + c0, n);
-      e = (l - mx).max(-87.0f);  // ≤ 0 by construction
-      exp_range(e_buf, n);
-      l = e;
-      sum += e;
-    }
-    sum = sum.inverse();
-    for (int64_t t = 0; t < kk; ++t) Eigen::Map<Array>(logits + t * tap_stride + c0, n) *= sum;
-  }
-
-  // Weighted sum of the window's values. Interior columns go in blocks of kBlock whose sums stay
-  // in registers over all K·K taps, each tap reading a contiguous value row (sj + b = j − NS + b);
-  // the border columns (and a map narrower than one block) gather through their window starts.
-  using Block = Eigen::Array<float, kBlock, 1>;
-  for (int64_t dd = 0; dd < d; ++dd) {
-    const float* v = value + dd * h * w;
-    float* o = out + dd * h * w + i * w;
-    for (int64_t jb = j0; jb < j1; jb += kBlock) {
-      if (j1 - j0 < kBlock) break;
-      const int64_t j = std::min(jb, j1 - kBlock);  // the last block overlaps its neighbour
-      Block acc = Block::Zero();
+    alignas(32) float l[kMaxNaTaps][16];
+    for (int64_t jb = j0; jb < j1; jb += 16) {
+      const int64_t j = std::min(jb, j1 - 16);
+      const V8 x0a = load8(u0 + j), x0b = load8(u0 + j + 8);
+      const V8 x1a = load8(u1 + j), x1b = load8(u1 + j + 8);
+      V8 ma = V8{} - INFINITY, mb = ma;
+      for (int t = 0; t < kk; ++t) {
+        const V8 la = cst[t] + x0a * c0[t] + x1a * c1[t];
+        const V8 lb = cst[t] + x0b * c0[t] + x1b * c1[t];
+        store8(l[t], la);
+        store8(l[t] + 8, lb);
+        ma = la > ma ? la : ma;
+        mb = lb > mb ? lb : mb;
+      }
+      const V8 floor = V8{} - 87.0f;
+      V8 sa{}, sb{}, a0a{}, a0b{}, a1a{}, a1b{};
       for (int a = 0; a < k; ++a) {
-        const float* vr = v + (si + a) * w + j - ns;
+        const float* r0 = v0 + (si + a) * w + j - ns;
+        const float* r1 = v1 + (si + a) * w + j - ns;
         for (int b = 0; b < k; ++b) {
-          acc += Eigen::Map<const Block>(logits + (a * k + b) * tap_stride + j) *
-                 Eigen::Map<const Block>(vr + b);
+          V8 da = load8(l[a * k + b]) - ma, db = load8(l[a * k + b] + 8) - mb;
+          const V8 ea = exp8(da < floor ? floor : da), eb = exp8(db < floor ? floor : db);
+          sa += ea;
+          sb += eb;
+          a0a += ea * load8(r0 + b);
+          a0b += eb * load8(r0 + b + 8);
+          a1a += ea * load8(r1 + b);
+          a1b += eb * load8(r1 + b + 8);
         }
       }
-      Eigen::Map<Block>(o + j) = acc;
+      store8(o0 + j, a0a / sa);
+      store8(o0 + j + 8, a0b / sb);
+      store8(o1 + j, a1a / sa);
+      store8(o1 + j + 8, a1b / sb);
     }
-    auto gather = [&](int64_t c) {
-      float acc = 0.0f;
-      for (int a = 0; a < k; ++a) {
-        const float* vr = v + (si + a) * w + sj[c];
-        for (int b = 0; b < k; ++b) acc += logits[(a * k + b) * tap_stride + c] * vr[b];
-      }
-      o[c] = acc;
-    };
-    for (int64_t c = 0; c < j0; ++c) gather(c);
-    if (j1 - j0 < kBlock) {
-      for (int64_t c = j0; c < j1; ++c) gather(c);
-    }
-    for (int64_t c = j1; c < w; ++c) gather(c);
+  } else {
+    for (int64_t c = j0; c < j1; ++c) column(c);
   }
-}
-
-void na2d(const NaWindows& win, TensorView logits, ConstTensorView rpb, ConstTensorView value,
-          TensorView out, ThreadPool& pool) {
-  const int k = win.kernel_size;
-  const int64_t g_count = rpb.dim(0), h = win.height, w = win.width, hw = h * w, kk = k * k;
-  const int64_t d = value.dim(0) / g_count;
-  if (logits.shape() != Shape{g_count, kk, h, w} ||
-      rpb.shape() != Shape{g_count, 2 * k - 1, 2 * k - 1} ||
-      value.shape() != Shape{g_count * d, h, w} || out.shape() != value.shape()) {
-    throw Error("na2d", "logits " + logits.shape().str() + ", rpb " + rpb.shape().str() +
-                            ", value " + value.shape().str() + ", out " + out.shape().str() +
-                            " do not fit K=" + std::to_string(k) + " on " + std::to_string(h) +
-                            "x" + std::to_string(w));
-  }
-  pool.parallel_for(
-      g_count * h,
-      [&](int64_t begin, int64_t end) {
-        for (int64_t t = begin; t < end; ++t) {
-          const int64_t g = t / h, i = t % h;
-          na2d_row(win, rpb.data() + g * (2 * k - 1) * (2 * k - 1), i,
-                   logits.data() + g * kk * hw + i * w, hw, value.data() + g * d * hw, d,
-                   out.data() + g * d * hw);
-        }
-      },
-      2);
+  for (int64_t c = 0; c < j0; ++c) column(c);
+  for (int64_t c = j1; c < w; ++c) column(c);
 }
 
 }  // namespace jfd3

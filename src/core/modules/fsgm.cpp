@@ -34,9 +34,6 @@ constexpr int kK1 = 5, kK2 = 7;  // small / large window
 constexpr int64_t kCells = 49;   // 7×7 pooled keys
 constexpr int64_t kLogits = kK1 * kK1 + kK2 * kK2;  // 74
 constexpr float kScale = 0.5f;                      // head_dim^(−1/2) with head_dim = 16 / 4
-// Row slots of the attention pass: each slot owns one logits scratch, so any thread count up to
-// this gets a private buffer without the pool telling its thread index.
-constexpr int64_t kSlots = 16;
 
 using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using ConstRowMap = Eigen::Map<const RowMatrix>;
@@ -138,7 +135,6 @@ struct Fsgm::Impl {
   mutable Tensor lepe_out;  //                       [16, h, w]
   mutable Tensor na;        // NA-AV output          [16, h, w]
   mutable Tensor fsgm;      // dyconv(na) + lepe     [16, h, w]
-  mutable Tensor logits;    // per-slot scratch      [kSlots, 49, w]
 
   void key_pass(ThreadPool& pool) const;
   void attention_pass(ConstTensorView x, ThreadPool& pool) const;
@@ -221,7 +217,6 @@ void Fsgm::prepare(int64_t h, int64_t w, Workspace* ws) {
   place_or_reshape(ws, m.lepe_out, map16);
   place_or_reshape(ws, m.na, map16);
   place_or_reshape(ws, m.fsgm, map16);
-  place_or_reshape(ws, m.logits, Shape{kSlots, kK2 * kK2, w});
 }
 
 // key_map = hf ⊙ (σ(u) + σ(sa)) with the SCA deconv computed block by block: each pooled pixel
@@ -270,32 +265,26 @@ void Fsgm::Impl::key_pass(ThreadPool& pool) const {
   pool.parallel_for(h4, block_rows);
 }
 
-// Logits, soft-max and NA-AV for every (row, group, window), rows split into kSlots slots.
+// Logits, soft-max and NA-AV for every (row, group, window). The logits are affine in the
+// group's two q channels (the factored weight_proj), so na2d_row_affine makes them as it goes
+// instead of reading a [K·K, w] map of them (stem + FSGM 22.9 → 19.1 ms at 1 thread, 14.4 →
+// 12.9 ms at 2, 512×640, in one process).
 void Fsgm::Impl::attention_pass(ConstTensorView x, ThreadPool& pool) const {
   const int64_t hw = h * w;
-  const int64_t rows_per_slot = (h + kSlots - 1) / kSlots;
-  const int64_t slots = (h + rows_per_slot - 1) / rows_per_slot;
-  pool.parallel_for(slots, [&](int64_t begin, int64_t end) {
-    float* scratch = logits.data() + begin * kK2 * kK2 * w;  // [K·K, w], this chunk's own slot
-    for (int64_t i = begin * rows_per_slot; i < std::min(h, end * rows_per_slot); ++i) {
+  pool.parallel_for(h, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
       for (int64_t g = 0; g < kGroups; ++g) {
         const float* q0 = q.data() + (2 * g) * hw + i * w;
         const float* q1 = q0 + hw;
-        Eigen::Map<const Array> q0a(q0, w), q1a(q1, w);
         for (int set = 0; set < 2; ++set) {
           const NaWindows& win = set == 0 ? win1 : win2;
-          const int64_t kk = win.kernel_size * win.kernel_size, m0 = set == 0 ? 0 : kK1 * kK1;
-          const int64_t span = 2 * win.kernel_size - 1;
+          const int64_t m0 = set == 0 ? 0 : kK1 * kK1, span = 2 * win.kernel_size - 1;
           const float* a0 = a.data() + (2 * g) * kLogits + m0;
           const float* a1 = a0 + kLogits;
-          for (int64_t t = 0; t < kk; ++t) {
-            Eigen::Map<Array> l(scratch + t * w, w);
-            l = proj_b[m0 + t] + q0a * a0[t] + q1a * a1[t];
-          }
           const Tensor& rpb = set == 0 ? rpb1 : rpb2;
           const int64_t c = 8 * set + 2 * g;  // value / output channels c, c+1
-          na2d_row(win, rpb.data() + g * span * span, i, scratch, w, x.data() + c * hw, 2,
-                   na.data() + c * hw);
+          na2d_row_affine(win, rpb.data() + g * span * span, i, q0, q1, proj_b.data() + m0, a0, a1,
+                          x.data() + c * hw, na.data() + c * hw);
         }
       }
     }
