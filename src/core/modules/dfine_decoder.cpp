@@ -32,6 +32,7 @@
 #include "jfd3/error.h"
 #include "jfd3/kernels/attention.h"
 #include "jfd3/kernels/deform_attn.h"
+#include "jfd3/kernels/elementwise.h"
 #include "jfd3/kernels/linear.h"
 #include "jfd3/kernels/norm.h"
 #include "jfd3/kernels/topk.h"
@@ -117,13 +118,6 @@ TensorView rows(Tensor& t, int64_t r0, int64_t n) {
 }
 TensorView rows(TensorView t, int64_t r0, int64_t n) {
   return TensorView(t.data() + r0 * t.dim(1), Shape{n, t.dim(1)});
-}
-
-// [C, N] map planes -> rows [N, C] of a token table.
-void map_to_tokens(const float* map, int64_t c, int64_t n, float* tokens) {
-  for (int64_t i = 0; i < c; ++i) {
-    for (int64_t t = 0; t < n; ++t) tokens[t * c + i] = map[i * n + t];
-  }
 }
 
 }  // namespace
@@ -507,8 +501,8 @@ void DfineDecoder::forward(ConstTensorView p4, ConstTensorView p5, Tensor& logit
   const int64_t n4 = m.h4 * m.w4, n5 = m.h5 * m.w5;
 
   // --- Query selection (§2.6.1) ---
-  map_to_tokens(p4.data(), kHidden, n4, m.memory.data());                 // [n4, 128]
-  map_to_tokens(p5.data(), kHidden, n5, m.memory.data() + n4 * kHidden);  // [n5, 128]
+  transpose(p4.data(), kHidden, n4, m.memory.data(), pool);                 // [n4, 128]
+  transpose(p5.data(), kHidden, n5, m.memory.data() + n4 * kHidden, pool);  // [n5, 128]
   trace_put(trace, "dec.memory", m.memory);
   pool.parallel_for(
       t_count, [&](int64_t b, int64_t e) { m.token_rows(b, e - b); }, 64);

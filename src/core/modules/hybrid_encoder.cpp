@@ -21,6 +21,7 @@
 #include "jfd3/error.h"
 #include "jfd3/kernels/attention.h"
 #include "jfd3/kernels/conv.h"
+#include "jfd3/kernels/elementwise.h"
 #include "jfd3/kernels/linear.h"
 #include "jfd3/kernels/norm.h"
 #include "jfd3/kernels/resize.h"
@@ -147,18 +148,6 @@ struct RepNCSPELAN4 {
   }
 };
 
-// [C, N] map planes -> [N, C] token rows, and back.
-void map_to_tokens(const float* map, int64_t c, int64_t n, float* tokens) {
-  for (int64_t i = 0; i < c; ++i) {
-    for (int64_t t = 0; t < n; ++t) tokens[t * c + i] = map[i * n + t];
-  }
-}
-void tokens_to_map(const float* tokens, int64_t c, int64_t n, float* map) {
-  for (int64_t i = 0; i < c; ++i) {
-    for (int64_t t = 0; t < n; ++t) map[i * n + t] = tokens[t * c + i];
-  }
-}
-
 }  // namespace
 
 struct HybridEncoder::Impl {
@@ -277,13 +266,13 @@ void HybridEncoder::forward(ConstTensorView c4, ConstTensorView c5, Tensor& p4, 
   trace_put(trace, "enc.S5", m.s5);
 
   // AIFI: one post-norm transformer layer over the h5·w5 tokens of S5.
-  map_to_tokens(m.s5.data(), kHidden, n5, m.tokens.data());      // [n5, 128]
+  transpose(m.s5.data(), kHidden, n5, m.tokens.data(), pool);    // [n5, 128] tokens
   m.self_attn.forward(m.tokens, m.pos, m.attn.view(), pool);     // [n5, 128]
   layer_norm(m.tokens, m.attn, m.norm1, m.tokens.view(), pool);  // t = LN1(t + MHA)
   linear(m.tokens, m.linear1, Act::kGELU, m.ffn.view(), pool);   // [n5, 512]
   linear(m.ffn, m.linear2, Act::kNone, m.attn.view(), pool);     // [n5, 128]
   layer_norm(m.tokens, m.attn, m.norm2, m.tokens.view(), pool);  // t = LN2(t + FFN)
-  tokens_to_map(m.tokens.data(), kHidden, n5, m.aifi.data());    // [128, h5, w5]
+  transpose(m.tokens.data(), n5, kHidden, m.aifi.data(), pool);  // [128, h5, w5]
   trace_put(trace, "enc.aifi", m.aifi);
 
   // Top-down: Y5 straight into the bottom-up concat, its ×2 upsampling into the top-down one.
