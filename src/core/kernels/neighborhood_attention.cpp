@@ -43,7 +43,10 @@ void exp_range(float* v, int64_t n) {
   }
 }
 
-// exp_range's formula on eight lanes, for x in [−87, 0] (a soft-max's shifted logits).
+// exp_range's formula on eight lanes, for x in [−87, 0] (a soft-max's shifted logits), for
+// kernels that keep their values in registers. Written out twice on purpose: exp_range built on
+// this (two vectors per step, a padded tail) ran exp_inplace 12 % slower than the compiler's own
+// vectorisation of the scalar loop (300 floats, 1 thread).
 inline detail::V8 exp8(detail::V8 x) {
   typedef int32_t I8 __attribute__((vector_size(32)));
   const detail::V8 t = x * 1.44269504088896341f + 12582912.0f;
