@@ -229,6 +229,19 @@ TEST(Conv2d, SmallStrideOneConvsWithAFixedKernelRunDirect) {
     conv.prepare(Shape{c.cin, c.h, c.w});
     EXPECT_EQ(conv.algo(), c.algo) << c.cin << "->" << c.cout << " k=" << c.k << " w=" << c.w;
   }
+  // bf16 weights keep their GEMM. Where the CPU cannot run it, prepare() refuses (the direct
+  // kernel, float32, would have been accepted), so the choice shows on every host.
+  ConvWeights w;
+  w.weight = random_tensor(Shape{16, 16, 3, 3}, rng);
+  w.bias = random_tensor(Shape{16}, rng);
+  w.precision = Precision::kBfloat16;
+  Conv2d conv(w, Conv2dParams::same(1), Epilogue{});
+  if (precision_supported(Precision::kBfloat16)) {
+    conv.prepare(Shape{16, 40, 60});
+    EXPECT_EQ(conv.algo(), Conv2d::Algo::kIm2colGemm);
+  } else {
+    EXPECT_THROW(conv.prepare(Shape{16, 40, 60}), jfd3::Error);
+  }
 }
 
 TEST(Conv2d, RejectsMismatchedInput) {

@@ -25,10 +25,12 @@ constexpr int64_t kGemmMinChannels1x1 = 8;
 // 2.3 ms direct and 1.0 ms as a GEMM, its 8→16 2×2 1.08 and 0.85 ms (2 threads, 512×640); the
 // 8-channel convs (the UNet's, the stem's 16→8) gain little or lose, and stay direct.
 constexpr int64_t kGemmMinOutChannels = 16;
-// ... except stride-1 convs the direct kernel has a fixed-size variant for (conv_direct.h), up to
-// this many outputs: the backbone's first three 16→16 3×3 convs ran 1.20–1.26× faster direct
-// than as im2col + GEMM, the stem's 8→16 2×2 1.08–1.14× (best of 100 calls, 128×160 and
-// 256×320); with 32 or 64 outputs, or at stride 2 (the stem's 3→16), the GEMM stays ahead.
+// ... except float32 stride-1 convs the direct kernel has a fixed-size variant for
+// (conv_direct.h), up to this many outputs: the backbone's first three 16→16 3×3 convs ran
+// 1.20–1.26× faster direct than as im2col + float32 GEMM, the stem's 8→16 2×2 1.08–1.14× (best
+// of 100 calls, 128×160 and 256×320); with 32 or 64 outputs, or at stride 2 (the stem's 3→16),
+// the GEMM stays ahead. bf16 weights keep their GEMM (twice float32's rate where it runs; not
+// measured against this kernel, which would make them float32 again).
 constexpr int64_t kFixedDirectMaxOutChannels = 16;
 // The GEMM paths' pieces of the pool are whole multiples of this many output columns: four of
 // the micro-kernel's 24-column panels, so that no piece but the map's last ends in a part panel.
@@ -228,7 +230,8 @@ void Conv2d::prepare(const Shape& in) {
   } else if (g.kh * g.kw > 1
                  ? (cin_g * g.kh * g.kw * (g.cout / p_.groups) <= kDirectMaxMacsPerPixel &&
                     g.cout / p_.groups < kGemmMinOutChannels) ||
-                       (p_.stride_h == 1 && g.cout / p_.groups <= kFixedDirectMaxOutChannels &&
+                       (w_.precision == Precision::kFloat32 && p_.stride_h == 1 &&
+                        g.cout / p_.groups <= kFixedDirectMaxOutChannels &&
                         detail::has_fixed_kernel(in, weight_shape_, output_shape(in), p_))
                  : std::min(cin_g, g.cout / p_.groups) < kGemmMinChannels1x1) {
     algo_ = Algo::kDirect;
