@@ -196,10 +196,10 @@ void block_rows_n(int nb, int rows, const float* x, const float* wk, const Dims&
 //
 // Without a padded copy (fixed_kernel): "same"-size convs, K = 1, 2 or 3 at stride 1 with padding
 // P = (K − 1) / 2 left and top and K − 1 − P right and bottom, and 3×3 convs at stride 2 with
-// padding 1 that halve an even width; at most kMaxSameCin input channels, at least 16 output
+// padding 1 that halve an even width; at most kMaxFixedCin input channels, at least 16 output
 // columns. The first and last vector of a row read the padding column as a zero shifted into the
 // vector; rows outside the map are skipped, as pixel() skips them.
-constexpr int64_t kMaxSameCin = 16;
+constexpr int64_t kMaxFixedCin = 16;
 // Input rows one pass reads per channel, at most: K − 1 + R for K ≤ 7 (the depthwise convs below).
 constexpr int kRowTable = 8;
 enum Edge { kInside, kLeft, kRight };
@@ -286,7 +286,7 @@ template <int K, int S, int B, int R>
 void block_rows_fixed(const float* x, const float* wk, const Dims& g, int64_t i,
                       float* const* const* out) {
   constexpr int pad = kPadBefore<K>;
-  const float* rows[kMaxSameCin][kRowTable];
+  const float* rows[kMaxFixedCin][kRowTable];
   for (int64_t c = 0; c < g.cin_g; ++c) {
     for (int t = 0; t < K - 1 + R; ++t) {
       const int64_t r = i * S - pad + t;
@@ -340,7 +340,7 @@ void block_rows_fixed_n(int nb, int rows, const float* x, const float* wk, const
 using BlockRowsFn = void (*)(int, int, const float*, const float*, const Dims&, int64_t,
                              float* const* const*);
 BlockRowsFn fixed_kernel(const Dims& g, const Conv2dParams& p) {
-  if (g.d != 1 || g.kh != g.kw || g.wo < 16 || g.cin_g > kMaxSameCin) return nullptr;
+  if (g.d != 1 || g.kh != g.kw || g.wo < 16 || g.cin_g > kMaxFixedCin) return nullptr;
   if (p.stride_h == 2) {
     const bool halving =
         g.kh == 3 && g.pt == 1 && g.pl == 1 && g.w == 2 * g.wo && g.ho == (g.h - 1) / 2 + 1;
